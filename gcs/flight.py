@@ -27,6 +27,7 @@ from landing_contract.hil import flip
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.outcome import Outcome, penalty
 from landing_contract.ports import Ports, free_instance
+from landing_contract.scenario import PLATFORM_THICKNESS
 
 from .client import GroundStation, LinkError
 from .recorder import Recorder
@@ -63,11 +64,15 @@ def mission_items(scenario: dict, world: dict, af: Airframe) -> list[tuple]:
     touch = top + np.array([0.0, 0.0, af.h_com + af.leg_radius + af.arm * math.tan(alpha)])
     direction = np.array([0.0, 0.0, -1.0]) if m["approach"] == "vertical" else -n
     speed = m["impact_speed"]
-    cruise = max(m["altitude"], touch[2] + m["gate_height"], touch[2] + speed * speed / 10.0 + 0.7)
+    # the transit clears the platform's uphill edge (it faces the take-off point) by 0.7 m
+    edge = (world["platform_center"][2] + world["platform_size"][0] / 2 * math.sin(alpha)
+            + PLATFORM_THICKNESS / 2 * math.cos(alpha))
+    cruise = max(m["altitude"], touch[2] + m["gate_height"], touch[2] + speed * speed / 10.0 + 0.7,
+                 edge + 0.7)
     above = np.array([touch[0], touch[1], cruise])
     tn, an, dn = flip(touch), flip(above), flip(direction)
     return [
-        (d.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0.0, 0.0, -m["altitude"]),
+        (d.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0.0, 0.0, -max(m["altitude"], edge + 0.7)),
         (d.MAV_CMD_NAV_WAYPOINT, m["hold_s"], 0, 0, 0, *an),
         (d.MAV_CMD_NAV_INCLINE_LAND, speed, *dn, *tn),
     ]

@@ -18,6 +18,7 @@ its `reset` query and what the recorder stores in the log's metadata.
 from __future__ import annotations
 
 import copy
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,9 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "incline_deg": (float, 10.0),
         "friction": (("high", "low"), "high"),
         "platform_size": (list, [3.0, 3.0]),
-        "platform_height": (float, 0.5),     # height of the platform's centre above the ground [m]
+        # height of the platform's centre above the ground [m]; by default (None) the platform
+        # stands with its lowest edge PLATFORM_CLEARANCE above the ground at every incline
+        "platform_height": (float, None),
         "platform_x": (float, 4.0),          # platform centre, world x (north) [m]
     },
     "mission": {
@@ -74,6 +77,22 @@ class ScenarioError(ValueError):
     pass
 
 
+PLATFORM_THICKNESS = 0.10    # [m] the platform box's thickness
+PLATFORM_CLEARANCE = 0.30    # [m] default height of the platform's lowest edge above the ground
+
+
+def platform_center_height(world: dict) -> float:
+    """Height of the platform's centre [m]: `world.platform_height`, or by default the height
+    that keeps the tilted platform's lowest edge PLATFORM_CLEARANCE above the ground (at least
+    0.5 m). A fixed height would sink the downhill part of a steep platform into the ground, so
+    that a short slide would touch the ground, a failure, long before the edge is reached."""
+    if world.get("platform_height") is not None:
+        return float(world["platform_height"])
+    a = math.radians(world["incline_deg"])
+    half = world["platform_size"][0] / 2
+    return max(0.5, half * math.sin(a) + PLATFORM_THICKNESS / 2 * math.cos(a) + PLATFORM_CLEARANCE)
+
+
 def defaults() -> dict:
     d: dict[str, Any] = {k: copy.deepcopy(v[1]) for k, v in TOP.items()}
     for sec, keys in SCHEMA.items():
@@ -82,6 +101,8 @@ def defaults() -> dict:
 
 
 def _check(where: str, key: str, value: Any, spec: Any) -> Any:
+    if value is None and key == "world.platform_height":
+        return None                      # its default: derived from the incline
     if isinstance(spec, tuple):
         if value not in spec:
             raise ScenarioError(f"{where}: key '{key}' must be one of {', '.join(map(repr, spec))},"

@@ -23,13 +23,13 @@ import pybullet as pb
 
 from landing_contract.airframe import GRAVITY, Airframe
 from landing_contract.linalg import cross3, matrix_to_quat
+from landing_contract.scenario import PLATFORM_THICKNESS, platform_center_height
 
 SURFACES = {
     # Table 1 as corrected in shared/spec/PARAMETERS.md
     "high": {"mu_s": 0.85, "mu_k": 0.60, "e_res": 0.20},
     "low": {"mu_s": 0.30, "mu_k": 0.21, "e_res": 0.27},
 }
-PLATFORM_THICKNESS = 0.10   # [m]
 
 
 @dataclass
@@ -88,7 +88,7 @@ class World:
         pshape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[lx / 2, ly / 2, PLATFORM_THICKNESS / 2],
                                          physicsClientId=c)
         self.platform_q = pb.getQuaternionFromEuler([0.0, a, 0.0])
-        self.platform_center = np.array([self.cfg["platform_x"], 0.0, self.cfg["platform_height"]])
+        self.platform_center = np.array([self.cfg["platform_x"], 0.0, platform_center_height(self.cfg)])
         self.platform = pb.createMultiBody(0, pshape, basePosition=self.platform_center.tolist(),
                                            baseOrientation=self.platform_q, physicsClientId=c)
         self.platform_R = rot(self.platform_q)

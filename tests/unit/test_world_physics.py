@@ -89,3 +89,19 @@ def test_resting_leg_forces_carry_the_weight_normal_component():
     c = w.contacts(R, p)
     assert c.f_n.sum() == pytest.approx(NOMINAL.mass * GRAVITY * math.cos(math.radians(20.0)), rel=0.02)
     w.close()
+
+
+@pytest.mark.parametrize("incline", [0.0, 10.0, 35.0, 60.0, 75.0])
+def test_default_platform_stands_clear_of_the_ground(incline):
+    """The default platform height keeps the whole tilted platform above the ground (a fixed
+    height sank the downhill half of a steep platform into it): Bullet's AABB of the platform
+    box starts PLATFORM_CLEARANCE above z = 0 (0.5 m centre height at gentle inclines)."""
+    import pybullet as pb
+
+    from landing_contract.scenario import PLATFORM_CLEARANCE
+    w = world(incline_deg=incline)
+    lo, _hi = pb.getAABB(w.platform, physicsClientId=w.cid)
+    assert lo[2] >= PLATFORM_CLEARANCE - 0.01 or w.platform_center[2] == pytest.approx(0.5)
+    assert lo[2] > 0.0
+    # an explicit height is used as given
+    assert world(incline_deg=incline, platform_height=0.4).platform_center[2] == pytest.approx(0.4)
