@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from landing_contract.ports import free_instance
 from landing_contract.scenario import ScenarioError, load, merge
 
 SCHEMA = """
@@ -126,8 +127,11 @@ class Campaign:
         ctx = mp.get_context("spawn")
         manager = ctx.Manager()
         instances = manager.Queue()
-        for i in range(self.workers):
-            instances.put(first_instance + i)
+        n = first_instance                 # free ones only: another campaign or stack may run
+        for _ in range(self.workers):
+            n = free_instance(n)
+            instances.put(n)
+            n += 1
         t0 = time.monotonic()
         with ProcessPoolExecutor(self.workers, mp_context=ctx) as pool:
             futs = {pool.submit(_fly, p, s, str(self.log_dir), instances): (p, s) for p, s in todo}
