@@ -56,6 +56,13 @@ K_nn is the caller's: `proposed` passes Z_B airborne and Eq. 12's K_nn_eff in co
   kinematic errors (e_p = 0, ė_p = [0, 0, e_vz]), not the line-46 override, which is an
   outer-loop thrust command ("Ensure: Outer-loop override e_p^e"); this is what makes r̄_c ≈ 0
   in multi-leg contact (§2.3.3).
+* One-sided e_vz in contact (ours, EVZ_ONE_SIDED = 1): e_vz = min(0, v_ref,z - v_z). The held
+  descent reference is the mode's trimmed one, often slower than the vehicle (60°, 2 m/s: a
+  reference near -1 m/s against -1.8 m/s), and the inner loop's z row (~80 m/s² per m/s) then
+  asked for full forward thrust in Mode 1, against Algorithm 1's vacuum: after the one-leg
+  touchdown the vehicle, tilted onto the slope, flew off downhill under positive thrust
+  (separation, seen). Adherence "takes unconditional precedence" (§2.3.2), so in contact
+  e_vz may push the vehicle down (a bounce) but never lifts it.
 * "Locked at touchdown": every cycle of the contact phase sets the TD to (η_est, 0), so that
   η_ref = η_est and η̇_ref = η̈_ref = 0 until the landing ends.
 * Reference shaping (ours, REF_TD_*): airborne, the mode's (p_ref, v_ref, a_ref) pass through a
@@ -115,6 +122,7 @@ DEFAULTS: dict[str, float] = {
     "T_MIN_FLIGHT": 0.4,       # ours: airborne thrust floor, fraction of ĝ (see the docstring)
     "CONE_ON_THRUST": 1.0,     # reading of a_max^±: 1 on the thrust line a_des + ĝ, 0 on a_des
     "LPF_CONTACT": 0.0,        # ours: 1 filter a_raw in the contact phase too, 0 bypass there
+    "EVZ_ONE_SIDED": 1.0,      # ours: 1 in contact e_vz <= 0 (adherence never lifts), 0 two-sided
 }
 
 _TWO_PI = 2.0 * math.pi
@@ -283,6 +291,8 @@ class OuterLoop:
             self.v_ref = [0.0, 0.0, vz_ref]
             self.a_ref = [0.0, 0.0, 0.0]
             evz = 0.0 if hold_vz else vz_ref - v[2]
+            if evz > 0.0 and P["EVZ_ONE_SIDED"] >= 0.5:
+                evz = 0.0
             epz = 0.0 if e_pz_override is None else e_pz_override
             ep0 = ep1 = ev0 = ev1 = 0.0
             self.e_p = [0.0, 0.0, 0.0]

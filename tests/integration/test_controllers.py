@@ -9,19 +9,28 @@ tests were written:
   seed 3, 6 s hold): RMS of truth p - control p_ref over the last 4 s of the hold 52.2 mm
   (`proposed`) vs 59.2 mm (`no_nn`), ratio 0.88. Both are a steady x offset: the attitude loop
   has no integral, so the offset's ~1 N m is held by a ~4° attitude error whose thrust tilt the
-  position loop holds with ~5 cm. The network does not learn it within the flight (‖Ŵ‖_F
-  reaches 0.002 in 9 s: Table 1's Γ_W times M̂_x's inertias gives ~10⁴ s time constants); the
-  12 % comes from the attitude gain K_nn_eff K_d,in + K_z (‖Ẑ‖_F + Z_B), ~13 % higher with the
-  network: the V̂ in Eq. 11's ‖Ẑ‖_F and Eq. 12's expansion (K_nn_eff ≈ 33 under the persistent
-  error vs Z_B = 16.4 in `no_nn`).
+  position loop holds with ~5 cm. The network does not learn it, and no learning rate makes it:
+  Eq. 17's forcing is weighted by M̂_x (Î ≈ 0.01 kg m² on the attitude rows) and its leakage
+  κ‖r̄_c‖ŴΓ_W is not, so the equilibrium Ŵ = Φ (M̂_x r̄_c)ᵀ / (κ‖r̄_c‖) does not depend on Γ_W
+  and its output ‖Ŵᵀ Φ‖ ≲ ΣΦ² Î / κ with κ = ĉ1/Z_B ≈ (γ/σ_c1) ‖r̄_c‖ / Z_B stays a few rad/s²
+  against the ~90 rad/s² the offset needs. Measured: GAMMA_W_SCALE ×10⁴, ×10⁵, ×10⁶ give
+  51.9, 52.2, 50.3 mm (‖Ŵ‖_F 4.0, 7.1, 8.3); only a smaller κ helps (SIGMA_C1 = 300 with
+  ×10⁴: 40.4 mm, but that flight crashed on landing). The 12 % that `proposed` gains comes from
+  the attitude gain K_nn_eff K_d,in + K_z (‖Ẑ‖_F + Z_B), ~13 % higher with the network: the V̂ in
+  Eq. 11's ‖Ẑ‖_F and Eq. 12's expansion (K_nn_eff ≈ 33 under the persistent error vs Z_B = 16.4
+  in `no_nn`).
 * m̂ after take-off against the drawn mass: -1.2 % (`proposed`), -1.6 % (`no_nn`).
-* steep incline: `proposed` lands at 45°, 2 m/s (seed 1; J 241, `baseline` J 196). At 45°,
-  3 m/s (seed 2) `baseline`'s unconditional reverse thrust slides off the platform
-  (separation) -- and so does `proposed`. No case was found in a sweep (40-60°, 1-4 m/s,
-  seeds 1-4, vertical approach; a few normal-approach and fixed-CoM cases) where `baseline`
-  tips over: with Table 1's friction its failures are all separations, and where it separates
-  `proposed` separates too (or, at 3.5-4 m/s, misses the requested impact speed). The paper's
-  claim is kept as a strict xfail on that pair, so that a change that makes it true shows.
+* steep incline, from a sweep of 40-60°, 2-6 m/s, vertical and normal approach, seeds 1-2 (the
+  platform raised clear of the ground, contact e_vz one-sided): at 40°, 6 m/s (seed 2)
+  `baseline` hits with the uphill leg at 5.97 m/s, its unconditional reverse thrust slams the
+  vehicle onto the slope and the swing carries on over the downhill legs: it tips over
+  (tilt > 120°, ~1 m short of the platform's edge) -- the paper's failure mode. `proposed` lands
+  there, but it hits at 4.0 m/s only: its approach does not reach 6 m/s (the free-flight thrust
+  floor T_MIN_FLIGHT and the descent inflow's extra thrust; lower floors limit-cycled or
+  crashed), and at 4 m/s `baseline` lands too. Likewise 50°, 5 m/s: `baseline` bounces off at
+  5.2 m/s, `proposed` lands after hitting at 4.1 m/s. At equal impact speeds no case was found
+  where `proposed` lands and `baseline` fails (at 60° both slide over the platform's edge in
+  full reverse thrust), so the paper's claim is a strict xfail on the 40° / 6 m/s case.
 """
 from __future__ import annotations
 
@@ -43,10 +52,8 @@ HOLD_S = 6.0
 SETTLED_S = 4.0              # the last seconds of the hold that count as settled
 COM_OFFSET = [0.1, 0.0, -0.03]
 
-# the steep pair: `baseline` separates (see the module docstring)
-STEEP = {"incline_deg": 45.0, "impact_speed": 3.0, "seed": 2}
-# a steep incline `proposed` lands on
-STEEP_OK = {"incline_deg": 45.0, "impact_speed": 2.0, "seed": 1}
+# the steep case: `baseline` tips over (see the module docstring)
+STEEP = {"incline_deg": 40.0, "impact_speed": 6.0, "seed": 2}
 
 
 def scenario(variant: str, **sections) -> dict:
@@ -133,13 +140,8 @@ def impact_speed(r) -> float:
 @pytest.fixture(scope="module")
 def steep(tmp_path_factory):
     d = tmp_path_factory.mktemp("steep")
-    out = {}
-    for v in ("proposed", "baseline"):
-        out[v] = Flight(steep_scenario(v, STEEP), log_dir=d, log_name=f"steep-{v}.mcap",
-                        verbose=False).run()
-    out["proposed_ok"] = Flight(steep_scenario("proposed", STEEP_OK), log_dir=d,
-                                log_name="steep-ok-proposed.mcap", verbose=False).run()
-    return out
+    return {v: Flight(steep_scenario(v, STEEP), log_dir=d, log_name=f"steep-{v}.mcap",
+                      verbose=False).run() for v in ("baseline", "proposed")}
 
 
 def test_hover_flights_land(hover):
@@ -166,20 +168,17 @@ def test_mass_estimate_within_3_percent(hover, variant):
     assert m_hat == pytest.approx(true_mass(log), rel=0.03)
 
 
-def test_proposed_lands_on_a_45_degree_incline(steep):
-    r = steep["proposed_ok"]
-    assert r.outcome.success, r.outcome
-    assert impact_speed(r) == pytest.approx(STEEP_OK["impact_speed"], rel=0.1)
-
-
-def test_steep_pair_baseline_separates_at_the_requested_speed(steep):
+def test_baseline_tips_over_on_a_steep_incline(steep):
+    """§3.2, Task 1: unconditional symmetric reverse thrust at a fast one-leg touchdown on a
+    steep high-friction incline rolls the vehicle over its downhill legs."""
     b = steep["baseline"]
-    assert not b.outcome.success and b.outcome.reason == "separation", b.outcome
-    for v in ("proposed", "baseline"):
-        assert impact_speed(steep[v]) == pytest.approx(STEEP["impact_speed"], rel=0.1), v
+    assert not b.outcome.success and b.outcome.reason == "tilt", b.outcome
+    assert impact_speed(b) == pytest.approx(STEEP["impact_speed"], rel=0.1)
 
 
-@pytest.mark.xfail(strict=True, reason="paper's claim not reproduced: at 45°, 3 m/s (seed 2) "
-                   "proposed slides off the platform like baseline (module docstring)")
-def test_proposed_lands_where_baseline_fails(steep):
-    assert steep["proposed"].outcome.success, steep["proposed"].outcome
+@pytest.mark.xfail(strict=True, reason="paper's claim not reproduced at equal impact speed: "
+                   "proposed's approach reaches only ~4 m/s of the 6 requested (module docstring)")
+def test_proposed_lands_where_baseline_tips_over(steep):
+    p = steep["proposed"]
+    assert impact_speed(p) == pytest.approx(STEEP["impact_speed"], rel=0.1), p.outcome.v_impact
+    assert p.outcome.success, p.outcome

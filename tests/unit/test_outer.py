@@ -119,8 +119,8 @@ def test_eq8_lpf_settles_to_the_pd_effort():
 
 def test_contact_truncation_override_and_td_lock():
     """Eq. 7 contact: e_xy = 0, p_ref = p, v_ref,xy = a_ref = 0; line 46's e_pz drives a_raw,z;
-    Mode 2 holds e_vz = 0; the TD is locked to η_est with zero derivatives."""
-    ol = make(REF_TD_ON=0.0)       # the airborne cycle's v_ref is then the mode's
+    Mode 2 holds e_vz = 0; the TD is locked to η_est with zero derivatives (two-sided e_vz)."""
+    ol = make(REF_TD_ON=0.0, EVZ_ONE_SIDED=0.0)   # the airborne cycle's v_ref is the mode's
     knn, scale, e_pz = 16.43, DEFAULTS["ALPHA_PD"], -0.7
     eta = (0.25, -0.3, 1.0)
     # the last airborne cycle descends at 1 m/s upward reference (any value): contact holds it
@@ -137,6 +137,16 @@ def test_contact_truncation_override_and_td_lock():
     ol.update((1, 2, 3), (0, 0, -2.0), (9, 9, 9), (0, 0, 0), (0, 0, 0), 0.0, eta, 1.0, knn,
               contact=True, e_pz_override=e_pz, hold_vz=True, lock_td=True)
     assert ol.e_v == [0.0, 0.0, 0.0]
+
+
+def test_contact_e_vz_is_one_sided_by_default():
+    """EVZ_ONE_SIDED: in contact e_vz may push the vehicle down, never lift it."""
+    ol = make(REF_TD_ON=0.0)
+    ol.update((0, 0, 1), (0, 0, -1), (0, 0, 1), (0, 0, -1.0), (0, 0, 0), 0.0, (0, 0, 0), 1.0, 16.43)
+    for vz, want in ((-1.8, 0.0), (-0.4, -0.6), (0.5, -1.5)):   # too fast down, slower, bounce
+        ol.update((0, 0, 1), (0, 0, vz), (0, 0, 1), (0, 0, 0.0), (0, 0, 0), 0.0, (0, 0, 0), 1.0,
+                  16.43, contact=True)
+        assert ol.e_v[2] == pytest.approx(want)
 
 
 def test_contact_holds_the_last_airborne_descent_reference():
