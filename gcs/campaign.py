@@ -32,8 +32,11 @@ CREATE TABLE IF NOT EXISTS flights (
     key TEXT PRIMARY KEY,          -- JSON of the axis values of this flight
     scenario TEXT NOT NULL,        -- the full scenario flown (JSON)
     success INTEGER, reason TEXT, t_impact REAL, t_stab REAL, drift REAL, J REAL,
-    log TEXT, wall_s REAL, sim_s REAL, error TEXT, finished_at TEXT
+    log TEXT, wall_s REAL, sim_s REAL, error TEXT, finished_at TEXT,
+    v_impact REAL                  -- measured impact speed [m/s]
 )"""
+COLUMNS = ("key", "scenario", "success", "reason", "t_impact", "t_stab", "drift", "J", "log",
+           "wall_s", "sim_s", "error", "finished_at", "v_impact")
 
 
 def axes_of(scenario: dict, where: str) -> dict[str, list]:
@@ -88,8 +91,10 @@ def _fly(point: dict, scenario: dict, log_dir: str, instances) -> dict:
         name = "-".join(f"{k.split('.')[-1]}{v}" for k, v in point.items()) + ".mcap"
         r = Flight(scenario, instance=inst, log_dir=log_dir, log_name=name, verbose=False).run()
         o = r.outcome
+        v = None if o.v_impact is None else float(np.linalg.norm(o.v_impact))
         return {"success": int(o.success), "reason": o.reason, "t_impact": o.t_impact, "t_stab": o.t_stab,
-                "drift": o.drift, "J": r.J, "log": str(r.log), "wall_s": r.wall_s, "sim_s": r.sim_s, "error": None}
+                "drift": o.drift, "J": r.J, "log": str(r.log), "wall_s": r.wall_s, "sim_s": r.sim_s,
+                "error": None, "v_impact": v}
     except (FlightError, RuntimeError, OSError) as e:
         return {"success": 0, "reason": "error", "J": None, "error": str(e)}
     finally:
@@ -111,6 +116,9 @@ class Campaign:
         self.db_path.parent.mkdir(parents=True, exist_ok=True)
         con = sqlite3.connect(self.db_path)
         con.execute(SCHEMA)
+        have = {row[1] for row in con.execute("PRAGMA table_info(flights)")}
+        if "v_impact" not in have:                  # a database from before the column
+            con.execute("ALTER TABLE flights ADD COLUMN v_impact REAL")
         return con
 
     def pending(self, con) -> list[tuple[dict, dict]]:
@@ -138,10 +146,11 @@ class Campaign:
             for n, fut in enumerate(as_completed(futs), 1):
                 p, s = futs[fut]
                 r = fut.result()
-                con.execute("INSERT OR REPLACE INTO flights VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)", (
+                con.execute(f"INSERT OR REPLACE INTO flights ({', '.join(COLUMNS)})"
+                            f" VALUES ({', '.join('?' * len(COLUMNS))})", (
                     json.dumps(p, sort_keys=True), json.dumps(s), r["success"], r["reason"], r.get("t_impact"),
                     r.get("t_stab"), r.get("drift"), r["J"], r.get("log"), r.get("wall_s"), r.get("sim_s"),
-                    r["error"], time.strftime("%Y-%m-%dT%H:%M:%S")))
+                    r["error"], time.strftime("%Y-%m-%dT%H:%M:%S"), r.get("v_impact")))
                 con.commit()
                 j = "-" if r["J"] is None else f"{r['J']:.0f}"
                 progress(f"  [{n}/{len(todo)}] {json.dumps(p)}: {r['reason']} J={j}"
@@ -150,32 +159,38 @@ class Campaign:
         return con
 
 
-def report(con: sqlite3.Connection, row_axes=("world.incline_deg", "mission.impact_speed"),
-           col_axis="controller.variant") -> str:
-    """A table of outcome and J per grid point and per controller, and the totals."""
-    rows = [(json.loads(k), s, reason, J) for k, s, reason, J in
-            con.execute("SELECT key, success, reason, J FROM flights WHERE error IS NULL")]
+def report(con: sqlite3.Connection, col_axis="controller.variant") -> str:
+    """A table of outcome, J and measured impact speed per grid point (one row per combination of
+    every other axis: incline, speed, seed, ...) and per controller, and the totals."""
+    have = {row[1] for row in con.execute("PRAGMA table_info(flights)")}
+    v_col = "v_impact" if "v_impact" in have else "NULL"        # databases from before it
+    rows = [(json.loads(k), s, reason, J, v) for k, s, reason, J, v in
+            con.execute(f"SELECT key, success, reason, J, {v_col} FROM flights WHERE error IS NULL")]
     if not rows:
         return "no flights recorded"
     cols = sorted({str(p.get(col_axis, "-")) for p, *_ in rows})
-    present = [a for a in row_axes if any(a in p for p, *_ in rows)]
+    first = ("world.incline_deg", "mission.impact_speed", "mission.approach", "world.friction", "seed")
+    present = sorted(dict.fromkeys(a for p, *_ in rows for a in p if a != col_axis),
+                     key=lambda a: (first.index(a) if a in first else len(first), a))
     grid: dict = {}
-    for p, s, reason, J in rows:
-        grid.setdefault(tuple(p.get(a) for a in present), {})[str(p.get(col_axis, "-"))] = (s, reason, J)
+    for p, s, reason, J, v in rows:
+        grid.setdefault(tuple(p.get(a) for a in present), {})[str(p.get(col_axis, "-"))] = (s, reason, J, v)
     head = " ".join(f"{a.split('.')[-1]:>13s}" for a in present)
-    lines = [head + "".join(f" {c:>22s}" for c in cols)]
+    lines = [head + "".join(f" {c:>28s}" for c in cols)]
     for key in sorted(grid, key=lambda k: tuple(float(x) if isinstance(x, (int, float)) else 0 for x in k)):
         cells = []
         for c in cols:
             if c in grid[key]:
-                s, reason, J = grid[key][c]
-                cells.append(f" {('ok ' if s else 'FAIL ') + reason[:9]:>13s} {J:8.0f}")
+                s, reason, J, v = grid[key][c]
+                at = "      " if v is None else f" @{v:4.1f}"
+                cells.append(f" {('ok ' if s else 'FAIL ') + reason[:9]:>13s} {J:8.0f}{at}")
             else:
-                cells.append(f" {'-':>22s}")
+                cells.append(f" {'-':>28s}")
         lines.append(" ".join(f"{x:>13}" for x in key) + "".join(cells))
+    lines.append("(@ measured impact speed, m/s)")
     lines.append("")
     for c in cols:
-        js = [J for p, s, r, J in rows if str(p.get(col_axis, "-")) == c]
-        ok = sum(s for p, s, r, J in rows if str(p.get(col_axis, "-")) == c)
+        js = [J for p, s, r, J, v in rows if str(p.get(col_axis, "-")) == c]
+        ok = sum(s for p, s, r, J, v in rows if str(p.get(col_axis, "-")) == c)
         lines.append(f"{c:>12s}: {ok}/{len(js)} landed, J_total = {sum(js):,.1f}, mean J = {sum(js) / len(js):,.1f}")
     return "\n".join(lines)

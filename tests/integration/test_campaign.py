@@ -25,12 +25,16 @@ def test_grid_expansion_and_bad_axes():
 
 def test_campaign_flies_in_parallel_and_resumes(tmp_path):
     f = tmp_path / "mini.toml"
-    f.write_text('name = "mini"\nseed = 2\n[campaign]\n"world.incline_deg" = [6.0, 9.0]\nworkers = 2\n')
+    f.write_text('name = "mini"\n[campaign]\n"world.incline_deg" = [9.0]\nseed = [2, 3]\nworkers = 2\n')
     c = Campaign(f, log_dir=tmp_path)
     con = c.run(progress=lambda *_: None)
-    rows = con.execute("SELECT key, success, reason, J, log FROM flights").fetchall()
+    rows = con.execute("SELECT key, success, reason, J, log, v_impact FROM flights").fetchall()
     assert len(rows) == 2 and all(r[1] == 1 and r[2] == "settled" for r in rows), rows
-    assert "2/2 landed" in report(con)
+    assert all(r[5] == pytest.approx(1.0, rel=0.1) for r in rows), rows   # the requested 1 m/s
+    table = report(con)
+    assert "2/2 landed" in table
+    lines = table.splitlines()                            # a row per seed, with the speed
+    assert "seed" in lines[0] and sum(" @ 1.0" in ln for ln in lines[1:3]) == 2, table
     again = Campaign(f, log_dir=tmp_path)
     assert again.pending(again.connect()) == []          # resumable: nothing left to fly
     assert sqlite3.connect(c.db_path).execute("SELECT COUNT(*) FROM flights").fetchone()[0] == 2
