@@ -31,6 +31,13 @@ tests were written:
   5.2 m/s, `proposed` lands after hitting at 4.1 m/s. At equal impact speeds no case was found
   where `proposed` lands and `baseline` fails (at 60° both slide over the platform's edge in
   full reverse thrust), so the paper's claim is a strict xfail on the 40° / 6 m/s case.
+  Over seeds 1-6 at 40°, 6 m/s: `baseline` tips over in seeds 2 and 3 (hitting at 5.97 and
+  5.93 m/s) and lands in the others; `proposed` lands in seeds 1-4 but reaches 6 m/s only in
+  seeds 1 and 4 (5.87, 5.61 m/s, where `baseline` lands too), tips over in seed 5 (4.82 m/s) and
+  loses control in the approach in seed 6. What limits its descent is the plant's per-flight
+  CoM offset (up to 0.12 m): the attitude torque that holds it, with the forward idle F_IDLE on
+  the light rotors (which windmill to ~0.85 N in a 4 m/s descent), keeps the collective near
+  m g; `baseline` reverses a rotor in flight instead.
 """
 from __future__ import annotations
 
