@@ -1,14 +1,19 @@
-"""The autopilot process: `python -m autopilot --instance N --clock lockstep|realtime`."""
+"""The autopilot process: `python -m autopilot --instance N --clock lockstep|realtime`.
+
+AUTOPILOT_RECORD=FILE.npz writes the HIL sensor stream of the last episode (wire fields) and its
+mission at exit: the input of `benchmarks.control_cycle` (its --record flag sets it).
+"""
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 
 from landing_contract.ports import PortBusy, Ports
 
-from .hil import VehicleLost
+from .hil import RESET, VehicleLost
 from .loop import Autopilot
 
 
@@ -25,6 +30,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"autopilot: {e}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    record = os.environ.get("AUTOPILOT_RECORD")
+    if record:
+        pilot.hil.decoder.tap = []
     code = 0
     try:
         pilot.run()
@@ -35,7 +43,26 @@ def main(argv: list[str] | None = None) -> int:
         code = 0
     finally:
         pilot.close()
+        if record:
+            _write_record(record, pilot)
     return code
+
+
+def _write_record(path: str, pilot: Autopilot) -> None:
+    """The samples after the last reset, as float32 wire fields, and the mission flown."""
+    import numpy as np
+
+    tap = pilot.hil.decoder.tap
+    last = max((i for i, s in enumerate(tap) if s is RESET), default=-1)
+    rows = [s for s in tap[last + 1:] if s is not RESET]
+    mission = [(it.command, *it.params, it.x, it.y, it.z) for it in pilot.modes.s.mission]
+    np.savez_compressed(path, t_us=np.array([r[0] for r in rows], dtype=np.int64),
+                        imu=np.array([r[1] for r in rows], dtype=np.float32),
+                        odo=np.array([r[2] for r in rows], dtype=np.float32),
+                        switches=np.array([r[3] for r in rows], dtype=np.uint8),
+                        mission=np.array(mission, dtype=float).reshape(-1, 8),
+                        home=np.asarray(pilot.modes.home, dtype=float),
+                        controller=np.array(pilot.controller.name))
 
 
 if __name__ == "__main__":

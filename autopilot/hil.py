@@ -1,10 +1,20 @@
 """The autopilot's end of the HIL link (as PX4's simulator_mavlink module): it sends to the
 vehicle's HIL port, assembles each time stamp's HIL_SENSOR + ODOMETRY + LANDING_GEAR_SWITCHES
 into one sample, answers with HIL_ACTUATOR_CONTROLS, and watches the peer's liveness.
+
+The two 1 kHz messages are coded here with precomputed `struct`s rather than pymavlink's
+generic machinery (its decode and pack cost more than the controller's arithmetic):
+`SampleDecoder` takes a datagram of complete, unsigned, CRC-valid MAVLink 2 frames of the types
+the vehicle sends and otherwise hands it to pymavlink, so every other case (MAVLink 1, signing,
+bad bytes, a partial frame) keeps pymavlink's exact behaviour; `ActuatorEncoder` produces the
+bytes pymavlink's pack would (tests/unit/test_hil_link.py checks both against pymavlink).
 """
 from __future__ import annotations
 
+import struct
 import time
+
+import numpy as np
 
 from landing_contract import hil
 from landing_contract.mavlink import incline_landing as d
@@ -21,13 +31,174 @@ class VehicleLost(RuntimeError):
 
 RESET = "reset"
 
+_SENSOR, _ODOMETRY, _SWITCHES = (d.MAVLink_hil_sensor_message, d.MAVLink_odometry_message,
+                                 d.MAVLink_landing_gear_switches_message)
+_HEARTBEAT = d.MAVLink_heartbeat_message
+# msgid -> (CRC extra, payload size, unpacker of the fields we read: a prefix of the payload)
+_DECODE = {
+    _SENSOR.id: (_SENSOR.crc_extra, _SENSOR.unpacker.size, _SENSOR.unpacker),
+    _ODOMETRY.id: (_ODOMETRY.crc_extra, _ODOMETRY.unpacker.size, struct.Struct("<Q13f")),  # t, x y z, q, v, rates
+    _SWITCHES.id: (_SWITCHES.crc_extra, _SWITCHES.unpacker.size, _SWITCHES.unpacker),
+    _HEARTBEAT.id: (_HEARTBEAT.crc_extra, _HEARTBEAT.unpacker.size, None),
+}
+_RESET_BIT = d.HIL_SENSOR_UPDATED_RESET
+_V2 = 0xFD
+_CRC_H = struct.Struct("<H")
+
+
+class Sample(hil.SensorSample):
+    """A `SensorSample` that also carries R = quat_to_matrix(q), computed once at assembly."""
+
+    __slots__ = ("R",)
+
+
+def _sample(t_us: int, imu: tuple, odo: tuple, switches: int) -> Sample:
+    """`hil.SensorAssembler`'s sample (same operations: FRD/NED -> FLU/z-up, v to the world)."""
+    q = np.array((odo[4], odo[5], -odo[6], -odo[7]))
+    w, x, y, z = q
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    s = Sample(t_us, np.array((imu[0], -imu[1], -imu[2])), np.array((imu[3], -imu[4], -imu[5])),
+               np.array((odo[1], -odo[2], -odo[3])), q,
+               R @ np.array((odo[8], -odo[9], -odo[10])),
+               np.array((odo[11], -odo[12], -odo[13])), switches)
+    s.R = R
+    return s
+
+
+class SampleDecoder:
+    """Datagrams of the HIL link -> samples and RESET markers, in arrival order."""
+
+    def __init__(self) -> None:
+        self._t = -1
+        self._imu = self._odo = self._sw = None
+        self._crc = d.mcrf4xx if not d.MAVLINK_IGNORE_CRC else None
+        self.tap: list | None = None    # a list: every sample's wire fields, and RESET, go there
+
+    def _add(self, kind: int, t: int, fields) -> Sample | None:
+        """`hil.SensorAssembler.add` on decoded fields (HIL_SENSOR with the reset bit excluded)."""
+        if t != self._t:
+            self._t, self._imu, self._odo, self._sw = t, None, None, None
+        if kind == _SENSOR.id:
+            self._imu = fields
+        elif kind == _ODOMETRY.id:
+            self._odo = fields
+        else:
+            self._sw = fields
+        if self._imu is None or self._odo is None or self._sw is None:
+            return None
+        s = _sample(t, self._imu, self._odo, self._sw)
+        if self.tap is not None:
+            self.tap.append((t, self._imu, self._odo[1:], self._sw))
+        self._imu = self._odo = self._sw = None
+        return s
+
+    def frames(self, data: bytes) -> list | None:
+        """The (msgid, fields) of each frame if the datagram is only complete, unsigned, valid
+        MAVLink 2 frames of the vehicle's types; None otherwise (then pymavlink decodes it)."""
+        crc16 = self._crc
+        if crc16 is None:
+            return None
+        out = []
+        i, n = 0, len(data)
+        while i < n:
+            if n - i < 12 or data[i] != _V2 or data[i + 2] != 0:
+                return None
+            mlen = data[i + 1]
+            end = i + 12 + mlen
+            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            spec = _DECODE.get(msgid)
+            if end > n or spec is None:
+                return None
+            extra, size, unpacker = spec
+            if crc16(bytes((extra,)), crc16(data[i + 1:end - 2], 0xFFFF)) != _CRC_H.unpack_from(data, end - 2)[0]:
+                return None
+            if unpacker is not None:
+                payload = data[i + 10:end - 2]
+                if mlen < size:                 # MAVLink 2 drops trailing zeros
+                    payload += bytes(size - mlen)
+                out.append((msgid, unpacker.unpack_from(payload)))
+            else:
+                out.append((msgid, None))
+            i = end
+        return out
+
+    def add_frames(self, frames: list, samples: list) -> None:
+        for msgid, f in frames:
+            if msgid == _SENSOR.id:
+                if f[14] & _RESET_BIT:
+                    samples.append(RESET)
+                    if self.tap is not None:
+                        self.tap.append(RESET)
+                    continue
+                s = self._add(msgid, f[0], f[1:7])
+            elif msgid == _ODOMETRY.id:
+                s = self._add(msgid, f[0], f)
+            elif msgid == _SWITCHES.id:
+                s = self._add(msgid, f[0], f[1])
+            else:
+                continue
+            if s is not None:
+                samples.append(s)
+
+    def add_message(self, m, samples: list) -> None:
+        """A message decoded by pymavlink (the fallback path)."""
+        if hil.is_reset(m):
+            samples.append(RESET)
+            if self.tap is not None:
+                self.tap.append(RESET)
+            return
+        kind = m.get_type()
+        if kind == "HIL_SENSOR":
+            s = self._add(_SENSOR.id, m.time_usec, (m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro))
+        elif kind == "ODOMETRY":
+            s = self._add(_ODOMETRY.id, m.time_usec, (m.time_usec, m.x, m.y, m.z, *m.q, m.vx, m.vy, m.vz,
+                                                      m.rollspeed, m.pitchspeed, m.yawspeed))
+        elif kind == "LANDING_GEAR_SWITCHES":
+            s = self._add(_SWITCHES.id, m.time_usec, m.states)
+        else:
+            return
+        if s is not None:
+            samples.append(s)
+
+
+_ACTUATORS = d.MAVLink_hil_actuator_controls_message
+_ACT_PAYLOAD = struct.Struct(_ACTUATORS.unpacker.format)   # time_usec, flags, controls[16], mode
+_HEADER = struct.Struct("<BBBBBBBHB")
+_ARMED, _LOCKSTEP = d.MAV_MODE_FLAG_SAFETY_ARMED, d.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+
+
+class ActuatorEncoder:
+    """HIL_ACTUATOR_CONTROLS frames, byte for byte what `hil.actuator_message(...).pack(mav)`
+    gives (sequence number and ids read from `mav`; signing goes through pymavlink)."""
+
+    def __init__(self, mav) -> None:
+        self.mav = mav
+        self._crc = d.mcrf4xx
+
+    def encode(self, t_us: int, commands, armed: bool, lockstep: bool) -> bytes:
+        mav, crc16 = self.mav, self._crc
+        if mav.signing.sign_outgoing or crc16 is None or len(commands) != 4:
+            return hil.actuator_message(t_us, commands, armed, lockstep).pack(mav)
+        c0, c1, c2, c3 = commands
+        payload = _ACT_PAYLOAD.pack(t_us, _LOCKSTEP if lockstep else 0, float(c0), float(c1),
+                                    float(c2), float(c3), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                    0.0, 0.0, 0.0, 0.0, _ARMED if armed else 0)
+        payload = payload.rstrip(b"\0") or payload[:1]          # MAVLink 2 drops trailing zeros
+        frame = _HEADER.pack(_V2, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                             _ACTUATORS.id & 0xFFFF, _ACTUATORS.id >> 16) + payload
+        crc = crc16(bytes((_ACTUATORS.crc_extra,)), crc16(frame[1:], 0xFFFF))
+        return frame + _CRC_H.pack(crc)
+
 
 class HilClient:
     def __init__(self, ports: Ports):
         self.ports = ports
         self.link = MavUdp.ephemeral(hil.SYSTEM, hil.COMP_AUTOPILOT)
         self.vehicle = local(ports.hil)
-        self.assembler = hil.SensorAssembler()
+        self.decoder = SampleDecoder()
+        self.encoder = ActuatorEncoder(self.link.mav)
         self.started = self.last_rx = time.monotonic()
         self.seen = False
         self._last_hb = 0.0
@@ -35,19 +206,34 @@ class HilClient:
     def poll(self) -> list:
         """Complete sensor samples, and RESET where the simulation was reset, in arrival order."""
         samples: list = []
-        for m, _, _ in self.link.recv():
-            self.last_rx = time.monotonic()
-            self.seen = True
-            if hil.is_reset(m):
-                samples.append(RESET)
+        link, dec = self.link, self.decoder
+        while True:
+            try:
+                data, addr = link.sock.recvfrom(65535)
+            except (BlockingIOError, ConnectionRefusedError):
+                return samples
+            link.frames_in += 1
+            parser = link._rx.get(addr)
+            if parser is None:
+                parser = link._rx[addr] = d.MAVLink(None)
+                parser.robust_parsing = True
+            frames = dec.frames(data) if parser.buf_len() == 0 else None
+            if frames is not None:
+                if frames:
+                    self.last_rx = time.monotonic()
+                    self.seen = True
+                dec.add_frames(frames, samples)
                 continue
-            s = self.assembler.add(m)
-            if s is not None:
-                samples.append(s)
-        return samples
+            for m in parser.parse_buffer(data) or []:     # as MavUdp.recv
+                if m.get_type() == "BAD_DATA":
+                    continue
+                self.last_rx = time.monotonic()
+                self.seen = True
+                dec.add_message(m, samples)
 
     def send_actuators(self, t_us: int, commands, armed: bool, lockstep: bool) -> None:
-        self.link.send([hil.actuator_message(t_us, commands, armed, lockstep)], self.vehicle)
+        self.link.send_raw(self.encoder.encode(t_us, commands, armed, lockstep), self.vehicle)
+        self.link.frames_out += 1
 
     def keepalive(self) -> None:
         """While idle (paused lockstep, start-up) say we are here, 5 times a second."""

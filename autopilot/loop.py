@@ -6,13 +6,14 @@ cycle on the newest sample and measures its own period, jitter and missed deadli
 """
 from __future__ import annotations
 
+import math
 import select
 import time
 
 import numpy as np
 
 from landing_contract import bus
-from landing_contract.airframe import NOMINAL, command_from_speed, speed_from_thrust
+from landing_contract.airframe import NOMINAL
 from landing_contract.hil import SensorSample
 from landing_contract.linalg import quat_to_matrix
 from landing_contract.ports import Ports
@@ -20,11 +21,28 @@ from landing_contract.ports import Ports
 from . import control
 from .control.base import REGISTRY, Estimate, Imu, Inputs
 from .gcs_link import GcsLink, ParamTable
-from .hil import RESET, HilClient
+from .hil import RESET, HilClient, Sample
 from .modes import Modes
 
 DT = 1e-3
 CYCLE_HIST_US = 20000
+
+_K_B, _K_B_REV = NOMINAL.k_b, NOMINAL.k_b_rev
+_OMEGA_MAX, _OMEGA_MAX_REV = NOMINAL.omega_max, NOMINAL.omega_max_rev
+_SWITCHES = tuple(tuple(bool(b >> i & 1) for i in range(4)) for b in range(16))   # bitmask -> legs
+_FLOAT = {float}
+
+
+def rotor_commands(thrust: list[float]) -> list[float]:
+    """Signed rotor thrusts [N] -> HIL_ACTUATOR_CONTROLS commands, the nominal airframe's
+    `command_from_speed(speed_from_thrust(F))` (Eq. 2 inverted, Ω / Ω_max of its direction,
+    clipped to ±1) on floats: the same operations per rotor, NaN passes as NaN."""
+    out = []
+    for f in thrust:
+        w = math.sqrt(abs(f) / _K_B) if f >= 0.0 else -math.sqrt(abs(f) / _K_B_REV)
+        c = w / _OMEGA_MAX if w >= 0.0 else w / _OMEGA_MAX_REV
+        out.append(-1.0 if c < -1.0 else (1.0 if c > 1.0 else c))
+    return out
 
 
 class Autopilot:
@@ -73,18 +91,20 @@ class Autopilot:
         t = s.t_us * 1e-6
         dt = DT if self.t == 0.0 else min(max(t - self.t, 1e-4), 0.02)
         self.t = t
-        R = quat_to_matrix(s.q)
+        R = s.R if type(s) is Sample else quat_to_matrix(s.q)   # the HIL decoder's, same numbers
         est = Estimate(t, s.p, s.v, s.q, s.w, R)
-        switches = tuple(bool(s.switches >> i & 1) for i in range(4))
-        ref = self.modes.update(t, s.p, s.v, s.switches)
-        armed = self.modes.s.armed
+        switches = _SWITCHES[s.switches & 15]
+        modes = self.modes
+        ref = modes.update(t, s.p, s.v, s.switches)
+        armed = modes.s.armed
         x = Inputs(est, Imu(s.accel, s.gyro), switches, ref, armed, dt)
         if armed:
             out = self.controller.update(x)
-            thrust, internals = out.thrust, out.telemetry
+            thrust = np.asarray(out.thrust, dtype=float).tolist()
+            internals = out.telemetry
         else:
-            thrust, internals = np.zeros(4), {}
-        u = command_from_speed(speed_from_thrust(thrust, NOMINAL), NOMINAL)
+            thrust, internals = [0.0, 0.0, 0.0, 0.0], {}
+        u = rotor_commands(thrust)
         cyc = (time.perf_counter() - t0) * 1e6       # sample in -> command ready (no syscall)
         self.hil.send_actuators(s.t_us, u, armed, self.lockstep)
         self.cycle_hist["contact" if s.switches else "flight"][min(int(cyc), CYCLE_HIST_US - 1)] += 1
@@ -92,11 +112,13 @@ class Autopilot:
         self.gcs.state = {"t": t, "p": s.p, "v": s.v, "q": s.q, "w": s.w}
         self.gcs.stream(t)
         self.pub.put("autopilot/status", t, {
-            "armed": armed, "mode": self.modes.s.mode, "controller": self.controller.name,
-            "landed": self.modes.s.landed_state})
+            "armed": armed, "mode": modes.s.mode, "controller": self.controller.name,
+            "landed": modes.s.landed_state})
+        if set(map(type, internals.values())) - _FLOAT:     # published as floats, as they are
+            internals = {k: float(v) for k, v in internals.items()}
         self.pub.put("autopilot/control", t, {
-            "thrust_cmd": [float(f) for f in thrust], "p_ref": ref.p.tolist(), "v_ref": ref.v.tolist(),
-            "internals": {k: float(v) for k, v in internals.items()}})
+            "thrust_cmd": thrust, "p_ref": ref.p.tolist(), "v_ref": ref.v.tolist(),
+            "internals": internals})
         if t >= self._stats_next:
             self._stats_next = t + 1.0
             self._publish_stats(t)

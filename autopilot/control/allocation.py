@@ -46,8 +46,8 @@ import scipy.sparse as sp
 
 from landing_contract.airframe import Airframe
 
-__all__ = ["Allocation", "Allocator", "beta_act", "allocate", "wrench_from_thrust",
-           "yaw_coefficients"]
+__all__ = ["Allocation", "Allocator", "beta_act", "allocate", "allocator_for",
+           "wrench_from_thrust", "yaw_coefficients"]
 
 _SIGN_TOL = 1e-9      # |F| below this counts as "either sign" [N]
 _KKT_TOL = 1e-9       # gradient tolerance of the optimality check [N, weighted]
@@ -131,10 +131,12 @@ class Allocator:
 
     @staticmethod
     def _consistent(F, s) -> bool:
-        for Fi, si in zip(F, s):
-            if (si > 0 and Fi < -_SIGN_TOL) or (si < 0 and Fi > _SIGN_TOL):
-                return False
-        return True
+        F0, F1, F2, F3 = F
+        s0, s1, s2, s3 = s
+        return not ((s0 > 0 and F0 < -_SIGN_TOL) or (s0 < 0 and F0 > _SIGN_TOL)
+                    or (s1 > 0 and F1 < -_SIGN_TOL) or (s1 < 0 and F1 > _SIGN_TOL)
+                    or (s2 > 0 and F2 < -_SIGN_TOL) or (s2 < 0 and F2 > _SIGN_TOL)
+                    or (s3 > 0 and F3 < -_SIGN_TOL) or (s3 < 0 and F3 > _SIGN_TOL))
 
     def _inverse(self, T, tx, ty, tz, s):
         """β_act(s)⁻¹ U; in consistent mode the unique s with sgn(F) = s (1-D piecewise search)."""
@@ -177,6 +179,8 @@ class Allocator:
     def _spd_solve(N, g):
         """Gaussian elimination for a small symmetric positive-definite system (no pivoting)."""
         n = len(g)
+        if n <= 4:
+            return _SPD_SOLVE[n](N, g)
         N = [row[:] for row in N]
         g = g[:]
         for k in range(n):
@@ -205,13 +209,13 @@ class Allocator:
         for _ in range(5):
             act = [i for i in range(4) if free[i] and state[i] == 0]
             if act:
+                others = [m for m in range(4) if m not in act]
                 rhs = []
                 for j in act:
                     acc = c[j]
                     Gj = G[j]
-                    for m in range(4):
-                        if m not in act:
-                            acc -= Gj[m] * F[m]
+                    for m in others:
+                        acc -= Gj[m] * F[m]
                     rhs.append(acc)
                 x = self._spd_solve([[G[j][k] for k in act] for j in act], rhs)
                 for j, xj in zip(act, x):
@@ -292,6 +296,24 @@ class Allocator:
         optional `fixed` (4,) of held thrusts, NaN for free rotors (snap-phase bypass, §2.3.4).
         `f_low` replaces f_min as the lower bound of the free rotors (e.g. a forward idle thrust
         in flight); None keeps the bidirectional range [f_min, f_max]."""
+        F, used_qp, sat, s, method, lo, hi, Uv = self._allocate(U, spin_sign, fixed, f_low)
+        if Uv is None:
+            return Allocation(np.array(F), False, False, np.zeros(4), tuple(s), "inverse")
+        B = self._pattern(s)[0]
+        res = [B[r][0] * F[0] + B[r][1] * F[1] + B[r][2] * F[2] + B[r][3] * F[3] - Uv[r]
+               for r in range(4)]
+        return Allocation(np.array(F), used_qp, sat, np.array(res), tuple(s), method,
+                          np.array([lo, hi]))
+
+    def allocate_lists(self, U, spin_sign, fixed=None, f_low: float | None = None
+                       ) -> tuple[list[float], bool, bool]:
+        """`allocate` for the 1 kHz path: (F as a list, used_qp, saturated), nothing else built."""
+        F, used_qp, sat, _, _, _, _, _ = self._allocate(U, spin_sign, fixed, f_low)
+        return F, used_qp, sat
+
+    def _allocate(self, U, spin_sign, fixed, f_low):
+        """The allocation; returns (F, used_qp, saturated, s, method, lo, hi, U), U None when the
+        analytic inverse was within the limits."""
         T, tx, ty, tz = float(U[0]), float(U[1]), float(U[2]), float(U[3])
         if not (math.isfinite(T) and math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz)):
             T, tx, ty, tz = [v if math.isfinite(v) else 0.0 for v in (T, tx, ty, tz)]
@@ -313,13 +335,17 @@ class Allocator:
                     free[i], lo[i], hi[i] = False, v, v      # held: removed from the solve
                     if self.consistent:
                         s[i] = 1 if v >= 0.0 else -1
-        if all(free):
+        if fixed is None or all(free):
             F, s = self._inverse(T, tx, ty, tz, s)
+            F0, F1, F2, F3 = F
             a, b = f_min - _BOUND_TOL, f_max + _BOUND_TOL
-            if a <= F[0] <= b and a <= F[1] <= b and a <= F[2] <= b and a <= F[3] <= b:
-                F = [min(max(F[0], f_min), f_max), min(max(F[1], f_min), f_max),
-                     min(max(F[2], f_min), f_max), min(max(F[3], f_min), f_max)]
-                return Allocation(np.array(F), False, False, np.zeros(4), tuple(s), "inverse")
+            if a <= F0 <= b and a <= F1 <= b and a <= F2 <= b and a <= F3 <= b:
+                # min(max(F_i, f_min), f_max)
+                F0 = f_min if F0 < f_min else (f_max if F0 > f_max else F0)
+                F1 = f_min if F1 < f_min else (f_max if F1 > f_max else F1)
+                F2 = f_min if F2 < f_min else (f_max if F2 > f_max else F2)
+                F3 = f_min if F3 < f_min else (f_max if F3 > f_max else F3)
+                return [F0, F1, F2, F3], False, False, s, "inverse", lo, hi, None
         Uv = (T, tx, ty, tz)
         F, used_qp, method, state = self._bounded(Uv, s, free, lo, hi)
         if self.consistent:
@@ -346,22 +372,105 @@ class Allocator:
                 F[i] = lo[i]                   # held rotors come back exactly
         sat = any(free[i] and ((state[i] > 0 and hi[i] == f_max)
                                or (state[i] < 0 and lo[i] == f_min)) for i in range(4))
-        B = self._pattern(s)[0]
-        res = [B[r][0] * F[0] + B[r][1] * F[1] + B[r][2] * F[2] + B[r][3] * F[3] - Uv[r]
-               for r in range(4)]
-        return Allocation(np.array(F), used_qp, sat, np.array(res), tuple(s), method,
-                          np.array([lo, hi]))
+        return F, used_qp, sat, s, method, lo, hi, Uv
 
+
+def _spd1(N, g):
+    return [g[0] / N[0][0]]
+
+
+def _spd2(N, g):
+    """`Allocator._spd_solve` for n = 2, unrolled: the same operations in the same order (the
+    eliminated sub-diagonal entries, never read again, are not updated)."""
+    (a00, a01), (a10, a11) = N
+    g0, g1 = g
+    f = a10 / a00
+    if f != 0.0:
+        a11 -= f * a01
+        g1 -= f * g0
+    x1 = g1 / a11
+    return [(g0 - a01 * x1) / a00, x1]
+
+
+def _spd3(N, g):
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = N
+    g0, g1, g2 = g
+    f = a10 / a00
+    if f != 0.0:
+        a11 -= f * a01
+        a12 -= f * a02
+        g1 -= f * g0
+    f = a20 / a00
+    if f != 0.0:
+        a21 -= f * a01
+        a22 -= f * a02
+        g2 -= f * g0
+    f = a21 / a11
+    if f != 0.0:
+        a22 -= f * a12
+        g2 -= f * g1
+    x2 = g2 / a22
+    x1 = (g1 - a12 * x2) / a11
+    return [(g0 - a01 * x1 - a02 * x2) / a00, x1, x2]
+
+
+def _spd4(N, g):
+    (a00, a01, a02, a03), (a10, a11, a12, a13), (a20, a21, a22, a23), (a30, a31, a32, a33) = N
+    g0, g1, g2, g3 = g
+    f = a10 / a00
+    if f != 0.0:
+        a11 -= f * a01
+        a12 -= f * a02
+        a13 -= f * a03
+        g1 -= f * g0
+    f = a20 / a00
+    if f != 0.0:
+        a21 -= f * a01
+        a22 -= f * a02
+        a23 -= f * a03
+        g2 -= f * g0
+    f = a30 / a00
+    if f != 0.0:
+        a31 -= f * a01
+        a32 -= f * a02
+        a33 -= f * a03
+        g3 -= f * g0
+    f = a21 / a11
+    if f != 0.0:
+        a22 -= f * a12
+        a23 -= f * a13
+        g2 -= f * g1
+    f = a31 / a11
+    if f != 0.0:
+        a32 -= f * a12
+        a33 -= f * a13
+        g3 -= f * g1
+    f = a32 / a22
+    if f != 0.0:
+        a33 -= f * a23
+        g3 -= f * g2
+    x3 = g3 / a33
+    x2 = (g2 - a23 * x3) / a22
+    x1 = (g1 - a12 * x2 - a13 * x3) / a11
+    return [(g0 - a01 * x1 - a02 * x2 - a03 * x3) / a00, x1, x2, x3]
+
+
+_SPD_SOLVE = (lambda N, g: [], _spd1, _spd2, _spd3, _spd4)
 
 _CACHE: dict[int, Allocator] = {}
 
 
-def allocate(U: np.ndarray, spin_sign: np.ndarray, af: Airframe,
-             fixed: np.ndarray | None = None) -> Allocation:
-    """Module wrapper around a cached `Allocator(af)` (one per airframe object)."""
+def allocator_for(af: Airframe) -> Allocator:
+    """The cached `Allocator(af)` of `allocate` (one per airframe object)."""
     a = _CACHE.get(id(af))
     if a is None or a.af is not af:
         if len(_CACHE) > 16:
             _CACHE.clear()
         a = _CACHE[id(af)] = Allocator(af)
-    return a.allocate(U, spin_sign, fixed)
+    return a
+
+
+def allocate(U: np.ndarray, spin_sign: np.ndarray, af: Airframe,
+             fixed: np.ndarray | None = None) -> Allocation:
+    """Module wrapper around a cached `Allocator(af)` (one per airframe object)."""
+    return allocator_for(af).allocate(U, spin_sign, fixed)

@@ -117,7 +117,8 @@ class ParameterEstimator:
         self._a_nom = [1.0 / af.ixx, 1.0 / af.iyy]
         self._w = [0.0, 0.0]                    # EKF rate states ω_x, ω_y
         self._b = [0.0, 0.0]                    # EKF thrust lever arms b_x = -c_y, b_y = c_x [m]
-        self._P = [None, None]                  # per axis 3x3 covariance of (ω, 1/I, b)
+        self._P = [None, None]                  # per axis covariance of (ω, 1/I, b): its upper
+                                                # triangle (p00, p01, p02, p11, p12, p22)
         self._ekf_live = False
         self._t0: float | None = None
         self._lam = 0.0
@@ -127,6 +128,7 @@ class ParameterEstimator:
         self._inertia = np.diag([af.ixx, af.iyy, af.izz])
         self._inertia_ro = self._inertia.view()
         self._inertia_ro.flags.writeable = False
+        self.inertia_diag = (float(af.ixx), float(af.iyy), float(af.izz))  # the same, as floats
 
     # -- read-outs -----------------------------------------------------------------------------
     @property
@@ -225,13 +227,15 @@ class ParameterEstimator:
         if not self._ekf_live:
             s0, sb = p["EST_I_SIG0"], p["EST_B_SIG0"]
             self._w = [wx, wy]
-            self._P = [[[rg, 0.0, 0.0], [0.0, (s0 * self._a_nom[i]) ** 2, 0.0], [0.0, 0.0, sb * sb]]
-                       for i in range(2)]
+            self._P = [(rg, 0.0, 0.0, (s0 * self._a_nom[i]) ** 2, 0.0, sb * sb) for i in range(2)]
             self._ekf_live = True
         else:
             qw = p["EST_W_PSD"] * dt
             qb = p["EST_B_PSD"] * dt
+            qi = p["EST_I_PSD"]
             env = p["EST_I_ENV"]
+            g = lam if learn else 0.0
+            gb = 1.0 if learn else 0.0
             tau_eff = (tx - (izz - iyy) * wy * wz,  # I_xx dω_x/dt = τ_x + b_x u1 - (I_zz - I_yy) ω_y ω_z
                        ty - (ixx - izz) * wz * wx)  # I_yy dω_y/dt = τ_y + b_y u1 - (I_xx - I_zz) ω_z ω_x
             meas = (wx, wy)
@@ -241,33 +245,38 @@ class ParameterEstimator:
                 j = dt * (tau_eff[i] + bi * u1)  # ∂ω+/∂(1/I)
                 k = dt * ai * u1                 # ∂ω+/∂b
                 w_pred = wi + ai * j
-                (p00, p01, p02), (_, p11, p12), (_, _, p22) = self._P[i]
+                p00, p01, p02, p11, p12, p22 = self._P[i]
                 # P <- F P Fᵀ + Q with F = [[1, j, k], [0, 1, 0], [0, 0, 1]]
-                r0 = (p00 + j * p01 + k * p02, p01 + j * p11 + k * p12, p02 + j * p12 + k * p22)
-                p00 = r0[0] + j * r0[1] + k * r0[2] + qw
-                p01, p02 = r0[1], r0[2]
-                p11 = p11 + p["EST_I_PSD"] * a_nom * a_nom * dt
+                r00 = p00 + j * p01 + k * p02
+                p01 = p01 + j * p11 + k * p12
+                p02 = p02 + j * p12 + k * p22
+                p00 = r00 + j * p01 + k * p02 + qw
+                p11 = p11 + qi * a_nom * a_nom * dt
                 p22 = p22 + qb
                 s = p00 + rg
-                g = lam if learn else 0.0
                 k0 = p00 / s
                 k1 = g * p01 / s                # learning fade (and gates) on the 1/I row
-                k2 = (1.0 if learn else 0.0) * p02 / s
+                k2 = gb * p02 / s
                 innov = meas[i] - w_pred
                 self._w[i] = w_pred + k0 * innov
                 ai = ai + k1 * innov
-                ai = min(max(ai, a_nom / (1.0 + env)), a_nom / (1.0 - env))
+                lo, hi = a_nom / (1.0 + env), a_nom / (1.0 - env)
+                ai = lo if ai < lo else ai      # min(max(ai, lo), hi)
+                ai = hi if ai > hi else ai
                 self._a[i] = ai
                 self._b[i] = bi + k2 * innov
                 # Joseph form P+ = (I - K H) P (I - K H)ᵀ + K R Kᵀ, H = [1, 0, 0]: valid for the
-                # faded and gated gains too.
-                P = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))
-                K = (k0, k1, k2)
-                A = [[P[r][c] - K[r] * P[0][c] for c in range(3)] for r in range(3)]   # (I-KH)P
-                self._P[i] = [[A[r][c] - A[r][0] * K[c] + K[r] * K[c] * rg for c in range(3)]
-                              for r in range(3)]
+                # faded and gated gains too. A = (I - KH)P; only the upper triangle is kept.
+                a00, a01, a02 = p00 - k0 * p00, p01 - k0 * p01, p02 - k0 * p02
+                a10, a11, a12 = p01 - k1 * p00, p11 - k1 * p01, p12 - k1 * p02
+                a20, a22 = p02 - k2 * p00, p22 - k2 * p02
+                self._P[i] = (a00 - a00 * k0 + k0 * k0 * rg, a01 - a00 * k1 + k0 * k1 * rg,
+                              a02 - a00 * k2 + k0 * k2 * rg, a11 - a10 * k1 + k1 * k1 * rg,
+                              a12 - a10 * k2 + k1 * k2 * rg, a22 - a20 * k2 + k2 * k2 * rg)
         I = self._inertia
-        I[0, 0], I[1, 1], I[2, 2] = 1.0 / self._a[0], 1.0 / self._a[1], izz
+        ixx, iyy = 1.0 / self._a[0], 1.0 / self._a[1]
+        I[0, 0], I[1, 1], I[2, 2] = ixx, iyy, izz
+        self.inertia_diag = (ixx, iyy, izz)
 
 
 class StateFilter:
@@ -340,32 +349,49 @@ class StateFilter:
 
     def reset(self) -> None:
         self._live = False
-        self.p = np.zeros(3)
-        self.v = np.zeros(3)
-        self.q = np.array([1.0, 0.0, 0.0, 0.0])
-        self.R = np.eye(3)
-        self.omega = np.zeros(3)
+        self._out = ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0],
+                     [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0])
+
+    # the last output (p, v, q, R, ω), as arrays
+    p = property(lambda self: np.array(self._out[0], dtype=float))
+    v = property(lambda self: np.array(self._out[1], dtype=float))
+    q = property(lambda self: np.array(self._out[2], dtype=float))
+    R = property(lambda self: np.array(self._out[3], dtype=float))
+    omega = property(lambda self: np.array(self._out[4], dtype=float))
 
     def update(self, p_meas, v_meas, q_meas, omega_meas, specific_force, gyro, dt: float):
         """One cycle -> (p, v, R, ω) as numpy arrays (world z-up; R body -> world; ω FLU)."""
         if self.params["SF_ON"] < 0.5:
             qw, qx, qy, qz = (float(c) for c in q_meas)
-            self.p, self.v = np.asarray(p_meas, float), np.asarray(v_meas, float)
-            self.q, self.omega = np.asarray(q_meas, float), np.asarray(omega_meas, float)
-            self.R = np.array(_quat_R(qw, qx, qy, qz))
-            return self.p, self.v, self.R, self.omega
+            p, v = np.asarray(p_meas, float), np.asarray(v_meas, float)
+            q, omega = np.asarray(q_meas, float), np.asarray(omega_meas, float)
+            R = np.array(_quat_R(qw, qx, qy, qz))
+            self._out = (p.tolist(), v.tolist(), q.tolist(), R.tolist(), omega.tolist())
+            return p, v, R, omega
+        f = [[float(c) for c in a] for a in (p_meas, v_meas, q_meas, omega_meas, specific_force, gyro)]
+        p, v, R, omega = self.update_lists(*f, dt)
+        return np.array(p), np.array(v), np.array(R), np.array(omega)
+
+    def update_lists(self, p_meas: list, v_meas: list, q_meas: list, omega_meas: list,
+                     specific_force: list, gyro: list, dt: float):
+        """`update` for the 1 kHz path: inputs and outputs are lists of floats (R nested), the
+        outputs fresh each cycle."""
+        if self.params["SF_ON"] < 0.5:
+            R = _quat_R(*q_meas)
+            self._out = (p_meas[:], v_meas[:], q_meas[:], R, omega_meas[:])
+            return p_meas[:], v_meas[:], R, omega_meas[:]
         if abs(dt - self.dt) > 0.05 * self.dt:
             self.dt = float(dt)
             self._key = None
             self.configure()
-        mw, mx, my, mz = (float(c) for c in q_meas)
+        mw, mx, my, mz = q_meas
         if not self._live:
             self._live = True
-            self._p = [float(c) for c in p_meas]
-            self._v = [float(c) for c in v_meas]
+            self._p = p_meas[:]
+            self._v = v_meas[:]
             self._q = [mw, mx, my, mz]
         dt = self.dt
-        gx, gy, gz = (float(c) for c in gyro)
+        gx, gy, gz = gyro
         # Attitude: propagate with the gyro, then correct towards the estimate.
         w, x, y, z = self._q
         h = 0.5 * dt
@@ -383,31 +409,28 @@ class StateFilter:
                       y + w * ay + z * ax - x * az, z + w * az + x * ay - y * ax)
         n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
         w, x, y, z = w * n, x * n, y * n, z * n
-        self._q = [w, x, y, z]
+        self._q = [w, x, y, z]                              # a new list each cycle
         R = _quat_R(w, x, y, z)
         # Translation: accelerometer-driven predictor, corrected by the estimate.
-        fx, fy, fz = (float(c) for c in specific_force)
+        fx, fy, fz = specific_force
         acc = (R[0][0] * fx + R[0][1] * fy + R[0][2] * fz,
                R[1][0] * fx + R[1][1] * fy + R[1][2] * fz,
                R[2][0] * fx + R[2][1] * fy + R[2][2] * fz - self.g)
         k00, k01, k10, k11 = self._K
         pp, vv = self._p, self._v
-        pm, vm = p_meas, v_meas
         half = 0.5 * dt * dt
         for i in range(3):
             a = acc[i]
-            p_ = pp[i] + dt * vv[i] + half * a
-            v_ = vv[i] + dt * a
-            ip = float(pm[i]) - p_
-            iv = float(vm[i]) - v_
+            v = vv[i]
+            p_ = pp[i] + dt * v + half * a
+            v_ = v + dt * a
+            ip = p_meas[i] - p_
+            iv = v_meas[i] - v_
             pp[i] = p_ + k00 * ip + k01 * iv
             vv[i] = v_ + k10 * ip + k11 * iv
-        self.p = np.array(pp)
-        self.v = np.array(vv)
-        self.q = np.array(self._q)
-        self.R = np.array(R)
-        self.omega = np.array((gx, gy, gz))
-        return self.p, self.v, self.R, self.omega
+        p, v, omega = pp[:], vv[:], [gx, gy, gz]
+        self._out = (p, v, self._q, R, omega)
+        return p, v, R, omega
 
 
 def _quat_R(w: float, x: float, y: float, z: float) -> list:

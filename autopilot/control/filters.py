@@ -23,7 +23,8 @@ regime only appears for steps larger than r h².
 
 All classes keep their state in Python floats (a loop over 2-3 channels with `math` is several
 times faster than numpy on arrays this small) and hand back fresh numpy arrays, so a caller may keep
-what it got without it changing under its feet.
+what it got without it changing under its feet; the 1 kHz callers use the `*_lists` variants,
+which return fresh lists (the same numbers, without the array round trip).
 """
 from __future__ import annotations
 
@@ -33,7 +34,8 @@ import numpy as np
 
 __all__ = [
     "fhan", "TrackingDifferentiator", "TustinLowPass2", "tustin_lowpass2_coefficients",
-    "etd1_coefficients", "etd2_coefficients", "etd2_step", "etd2_first_step",
+    "etd1_coefficients", "etd2_coefficients", "etd2_step", "etd2_first_step", "etd1_scalar",
+    "etd2_scalar",
 ]
 
 
@@ -85,6 +87,8 @@ class TrackingDifferentiator:
         self._x2 = [0.0] * self.n
 
     def _broadcast(self, v) -> list[float]:
+        if (type(v) is tuple or type(v) is list) and len(v) == self.n:   # the 1 kHz callers
+            return [float(c) for c in v]
         if isinstance(v, (float, int)):
             return [float(v)] * self.n
         v = np.asarray(v, dtype=float).reshape(-1)
@@ -96,6 +100,11 @@ class TrackingDifferentiator:
 
     def step(self, v) -> tuple[np.ndarray, np.ndarray]:
         """Advance one step towards v; returns (x1, x2): the tracked signal and its derivative."""
+        x1, x2 = self.step_lists(v)
+        return np.array(x1), np.array(x2)
+
+    def step_lists(self, v) -> tuple[list[float], list[float]]:
+        """`step` returning (x1, x2) as fresh lists."""
         vv = self._broadcast(v)
         r, h, dt = self.r, self.h, self.dt
         x1, x2 = self._x1, self._x2
@@ -105,7 +114,16 @@ class TrackingDifferentiator:
             fh = fhan(a1 - vv[i], a2, r, h)      # Han's TD: x1 <- x1 + dt x2, x2 <- x2 + dt fhan
             x1[i] = a1 + dt * a2
             x2[i] = a2 + dt * fh
-        return np.array(x1), np.array(x2)
+        return x1[:], x2[:]
+
+    def step3(self, v0: float, v1: float, v2: float) -> tuple[list[float], list[float]]:
+        """`step_lists` for three channels and float targets (the attitude TD), unrolled."""
+        r, h, dt = self.r, self.h, self.dt
+        (a0, a1, a2), (b0, b1, b2) = self._x1, self._x2
+        f0, f1, f2 = fhan(a0 - v0, b0, r, h), fhan(a1 - v1, b1, r, h), fhan(a2 - v2, b2, r, h)
+        x1 = self._x1 = [a0 + dt * b0, a1 + dt * b1, a2 + dt * b2]
+        x2 = self._x2 = [b0 + dt * f0, b1 + dt * f1, b2 + dt * f2]
+        return x1[:], x2[:]
 
     def lock(self, x1, x2=0.0) -> None:
         """Force the state (the attitude TD locks to x1 = η_est, x2 = 0 at touchdown, §2.3.1)."""
@@ -161,6 +179,8 @@ class TustinLowPass2:
         self._s2 = [0.0] * self.n
 
     def _broadcast(self, u) -> list[float]:
+        if (type(u) is list or type(u) is tuple) and len(u) == self.n:   # the 1 kHz callers
+            return [float(c) for c in u]
         if isinstance(u, (float, int)):
             return [float(u)] * self.n
         u = np.asarray(u, dtype=float).reshape(-1)
@@ -171,6 +191,10 @@ class TustinLowPass2:
         return u.tolist()
 
     def step(self, u) -> np.ndarray:
+        return np.array(self.step_list(u))
+
+    def step_list(self, u) -> list[float]:
+        """`step` returning y as a fresh list."""
         uu = self._broadcast(u)
         b0, b1, b2 = self._b
         a1, a2 = self._a
@@ -182,7 +206,17 @@ class TustinLowPass2:
             s1[i] = b1 * ui - a1 * yi + s2[i]
             s2[i] = b2 * ui - a2 * yi
             y[i] = yi
-        return np.array(y)
+        return y
+
+    def step3(self, u0: float, u1: float, u2: float) -> list[float]:
+        """`step_list` for three channels and float inputs (the outer loop's a_raw), unrolled."""
+        b0, b1, b2 = self._b
+        a1, a2 = self._a
+        (s10, s11, s12), (s20, s21, s22) = self._s1, self._s2
+        y0, y1, y2 = b0 * u0 + s10, b0 * u1 + s11, b0 * u2 + s12   # DF2T, as `step`
+        self._s1 = [b1 * u0 - a1 * y0 + s20, b1 * u1 - a1 * y1 + s21, b1 * u2 - a1 * y2 + s22]
+        self._s2 = [b2 * u0 - a2 * y0, b2 * u1 - a2 * y1, b2 * u2 - a2 * y2]
+        return [y0, y1, y2]
 
     def reset(self, u0=0.0) -> None:
         uu = self._broadcast(u0)
@@ -223,6 +257,32 @@ def _phi12_scalar(z: float) -> tuple[float, float]:
     phi1 = em1 / z
     phi2 = _phi2_series(z) if -_PHI2_SERIES_Z < z < _PHI2_SERIES_Z else (em1 - z) / (z * z)
     return phi1, phi2
+
+
+_T0, _T1, _T2, _T3, _T4, _T5, _T6, _T7, _T8 = _PHI2_TAYLOR
+
+
+def etd2_scalar(a: float, dt: float) -> tuple[float, float, float]:
+    """`etd2_coefficients` for a float `a` (the adaptive laws' 1 kHz path): the same operations,
+    with `_phi2_series` unrolled (Horner in the same order)."""
+    z = a * dt
+    if z == 0.0:
+        phi1, phi2 = 1.0, 0.5
+    else:
+        em1 = math.expm1(z)
+        phi1 = em1 / z
+        if -_PHI2_SERIES_Z < z < _PHI2_SERIES_Z:
+            phi2 = ((((((((_T8 * z + _T7) * z + _T6) * z + _T5) * z + _T4) * z + _T3) * z + _T2)
+                     * z + _T1) * z + _T0)
+        else:
+            phi2 = (em1 - z) / (z * z)
+    return math.exp(z), dt * (phi1 + phi2), -dt * phi2
+
+
+def etd1_scalar(a: float, dt: float) -> tuple[float, float]:
+    """`etd1_coefficients` for a float `a`."""
+    z = a * dt
+    return math.exp(z), dt * (1.0 if z == 0.0 else math.expm1(z) / z)
 
 
 def _phi12_array(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

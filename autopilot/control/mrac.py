@@ -67,7 +67,7 @@ import numpy as np
 
 from landing_contract.airframe import Airframe
 
-from .filters import etd1_coefficients, etd2_coefficients
+from .filters import etd1_coefficients, etd1_scalar, etd2_coefficients, etd2_scalar
 from .outer import DEFAULTS as OUTER_DEFAULTS
 from .outer import wrap_pi
 
@@ -152,6 +152,16 @@ class Mrac:
         self._X = self._XX[0]
         self._phi = self._PH[0]
         self._h = np.zeros(_N_HIDDEN)
+        # work arrays of `_adapt` (the same products as `Wa += PH.T @ C`, `V += (XX.T * c) @ PH`,
+        # written in place; the temporaries keep the layout numpy would give them)
+        self._PHT = self._PH.T
+        self._e4 = np.zeros(4)
+        self._C = np.zeros((2, 4))
+        self._dW = np.zeros((_N_HIDDEN, 4))
+        self._Xs = np.zeros((2, 30)).T                  # (30, 2), F-ordered like XX.T * c
+        self._Xs0, self._Xs1 = self._Xs.T               # its columns (contiguous)
+        self._X1 = self._XX[1]
+        self._dV = np.zeros((30, _N_HIDDEN))
         self.configure(params)
         self.reset()
 
@@ -172,6 +182,11 @@ class Mrac:
         sig = p["SIGMA_C1"] if self.config.robust_bound else 0.0
         self._c1_coef = etd2_coefficients(-sig, self.dt)
         self._c1_coef1 = etd1_coefficients(-sig, self.dt)
+        # the per-cycle reads of `update`, read once here (configure runs on every PARAM_SET)
+        cfg = self.config
+        self._gain = (p["Z_B"], p["K_SAFE"], p["ETA_S"], p["K_S"], p["K_Z"])
+        self._u1_full = p["U1_INNER_FULL"] >= 0.5
+        self._kappa = ({"dynamic": None, "static": p["KAPPA_STATIC"], "none": 0.0}[cfg.leakage])
 
     def reset(self) -> None:
         """Back to the initial weights (seeded)."""
@@ -221,7 +236,7 @@ class Mrac:
         Returns (u_nn3, τ_x, τ_y, τ_z): the z pseudo-acceleration of Eq. 15 [m/s²] and τ_mrac
         of Eq. 14 [N m]. Then integrates Eq. 17-19 one step.
         """
-        cfg, p = self.config, self.p
+        cfg = self.config
         phi, theta, psi = eta
         sp, cp = math.sin(phi), math.cos(phi)
         st, ct = math.sin(theta), math.cos(theta)
@@ -248,34 +263,31 @@ class Mrac:
             self._XX[1] = self._XX[0]                   # shift n -> n-1
             self._PH[1] = self._PH[0]
             X = self._X
-            X[:] = [e_p[0], e_p[1], e_p[2], e3, e4, e5,
-                    e_v[0], e_v[1], e_v[2], ed3, ed4, ed5,
-                    p_ref[0], p_ref[1], p_ref[2], eta_ref[0], eta_ref[1], eta_ref[2],
-                    v_ref[0], v_ref[1], v_ref[2], eta_ref_d[0], eta_ref_d[1], eta_ref_d[2],
-                    a_ref[0], a_ref[1], a_ref[2], eta_ref_dd[0], eta_ref_dd[1], eta_ref_dd[2]]
+            X[:] = [*e_p, e3, e4, e5, *e_v, ed3, ed4, ed5, *p_ref, *eta_ref, *v_ref, *eta_ref_d,
+                    *a_ref, *eta_ref_dd]
             phi_h = self._phi
-            np.dot(X, self.V, out=self._h)
-            np.tanh(self._h, out=phi_h)
+            np.dot(X, self.V, self._h)
+            np.tanh(self._h, phi_h)
             y = np.dot(phi_h, self._Wa).tolist()            # Ŵᵀ Φ (z, φ, θ, ψ)
         else:
             y = (0.0,) * 4
         z_norm = math.sqrt(self.w_norm * self.w_norm + self.v_norm * self.v_norm)
 
         # Eq. 12 and Eq. 11-13.
-        zb = p["Z_B"]
+        zb, k_safe, eta_s, k_s, k_z = self._gain
         if cfg.dynamic_gain:
-            knn = dynamic_neural_gain(self.c1, nr, zb, p["K_SAFE"], p["ETA_S"], p["K_S"])
+            knn = dynamic_neural_gain(self.c1, nr, zb, k_safe, eta_s, k_s)
         else:
             knn = zb
         self.k_nn_eff = knn
-        rob = p["K_Z"] * (z_norm + zb)                     # u_rob = -rob r̄_c (Eq. 11)
+        rob = k_z * (z_norm + zb)                          # u_rob = -rob r̄_c (Eq. 11)
         kd = self.kd
         u2 = (knn * kd[2] * pd_scale + rob) * rz + y[0]     # Eq. 13
         u3 = (knn * kd[3] + rob) * r3 + y[1]
         u4 = (knn * kd[4] + rob) * r4 + y[2]
         u5 = (knn * kd[5] + rob) * r5 + y[3]
         self.u_base = (0.0, 0.0, u2, u3, u4, u5)
-        u_nn3 = u2 if p["U1_INNER_FULL"] >= 0.5 else y[0]  # Eq. 15's u_nn3 (see docstring)
+        u_nn3 = u2 if self._u1_full else y[0]              # Eq. 15's u_nn3 (see docstring)
 
         # Eq. 14: τ = Î (T_eul u_rot + Ṫ_eul η̇_ref).
         pd_, td_, sd_ = eta_ref_d
@@ -299,12 +311,9 @@ class Mrac:
         if boost != self._boost_prev:                       # Γ jumps: restart the multistep
             self._have_prev = False
             self._boost_prev = boost
-        if cfg.leakage == "dynamic":
-            kappa = self.c1 / p["Z_B"]                      # κ = ĉ1 / Z_B
-        elif cfg.leakage == "static":
-            kappa = p["KAPPA_STATIC"]
-        else:
-            kappa = 0.0
+        kappa = self._kappa                                 # static or none
+        if kappa is None:
+            kappa = self.c1 / self._gain[0]                 # κ = ĉ1 / Z_B
         # M̂_x r̄_c = [m̂ r_z, T_eulᵀ Î T_eul r_rot] (x, y are zero).
         ixx, iyy, izz = inertia
         q1 = ixx * (r3 - st * r5)
@@ -318,24 +327,32 @@ class Mrac:
         gp = self._g_prev
         sv = b * self.gamma_v * nr                           # Γ_V ‖r̄_c‖
         lk = -kappa * nr * b                                 # leakage rate per unit Γ
+        # (equal rates give equal coefficients: Γ_W's z and yaw entries are equal by default)
         if self._have_prev:                                  # ETD2
-            ez, nz, pz = etd2_coefficients(lk * gz, dt)
-            er, nr_, pr = etd2_coefficients(lk * grp, dt)
-            ey, ny, py = etd2_coefficients(lk * gyaw, dt)
-            ev, nv, pv = etd2_coefficients(lk * self.gamma_v, dt)
+            ez, nz, pz = etd2_scalar(lk * gz, dt)
+            er, nr_, pr = etd2_scalar(lk * grp, dt)
+            ey, ny, py = (ez, nz, pz) if gyaw == gz else etd2_scalar(lk * gyaw, dt)
+            ev, nv, pv = etd2_scalar(lk * self.gamma_v, dt)
         else:                                               # ETD1 start (no f_{n-1})
-            ez, nz = etd1_coefficients(lk * gz, dt)
-            er, nr_ = etd1_coefficients(lk * grp, dt)
-            ey, ny = etd1_coefficients(lk * gyaw, dt)
-            ev, nv = etd1_coefficients(lk * self.gamma_v, dt)
+            ez, nz = etd1_scalar(lk * gz, dt)
+            er, nr_ = etd1_scalar(lk * grp, dt)
+            ey, ny = (ez, nz) if gyaw == gz else etd1_scalar(lk * gyaw, dt)
+            ev, nv = etd1_scalar(lk * self.gamma_v, dt)
             pz = pr = py = pv = 0.0
             self._have_prev = True
-        Wa, V, PH = self._Wa, self.V, self._PH
-        Wa *= np.array((ez, er, er, ey))                     # Eq. 17: Ŵ <- E Ŵ + c_n f_n + c_p f_p
-        Wa += PH.T @ np.array(((g[0] * nz, g[1] * nr_, g[2] * nr_, g[3] * ny),
-                               (gp[0] * pz, gp[1] * pr, gp[2] * pr, gp[3] * py)))
-        V *= ev                                              # Eq. 18
-        V += (self._XX.T * np.array((sv * nv, self._sv_prev * pv))) @ PH
+        Wa, V = self._Wa, self.V
+        e4, C = self._e4, self._C
+        e4[0] = ez
+        e4[1] = e4[2] = er
+        e4[3] = ey
+        C[0] = (g[0] * nz, g[1] * nr_, g[2] * nr_, g[3] * ny)
+        C[1] = (gp[0] * pz, gp[1] * pr, gp[2] * pr, gp[3] * py)
+        np.multiply(Wa, e4, Wa)                             # Eq. 17: Ŵ <- E Ŵ + c_n f_n + c_p f_p
+        np.add(Wa, np.matmul(self._PHT, C, self._dW), Wa)
+        np.multiply(self._X, sv * nv, self._Xs0)            # Xs = XX.T * (c_n s_n, c_p s_{n-1})
+        np.multiply(self._X1, self._sv_prev * pv, self._Xs1)
+        np.multiply(V, ev, V)                               # Eq. 18
+        np.add(V, np.matmul(self._Xs, self._PH, self._dV), V)
         self._g_prev, self._sv_prev = g, sv
 
         # Eq. 19: dĉ1/dt = γ ‖r̄_c‖ - σ_c1 ĉ1.
@@ -348,7 +365,8 @@ class Mrac:
             c1 = E * self.c1 + cn * f + cprev * self._c1_fprev
         self._c1_fprev = f
         if cfg.robust_bound:
-            c1 = 0.0 if c1 < 0.0 else (p["C1_MAX"] if c1 > p["C1_MAX"] else c1)
+            c1_max = p["C1_MAX"]
+            c1 = 0.0 if c1 < 0.0 else (c1_max if c1 > c1_max else c1)
         self.c1 = c1
         Wf = Wa.ravel()
         Vf = V.ravel()

@@ -151,7 +151,13 @@ def thrust_cone(ax: float, ay: float, az: float, g: float, a_up: float, a_dn: fl
     txy = math.hypot(ax, ay)
     if tz <= 0.0:
         return 0.0, 0.0, tz
-    lim = tz * math.tan(phi_max)
+    return _thrust_cone(ax, ay, tz, txy, a_up, g, math.tan(phi_max))
+
+
+def _thrust_cone(ax: float, ay: float, tz: float, txy: float, a_up: float, g: float,
+                 tan_phi_max: float) -> tuple[float, float, float]:
+    """The tilt cone of `thrust_cone` for t_z > 0 (tan φ_max given, as cached by `OuterLoop`)."""
+    lim = tz * tan_phi_max
     t_max = a_up + g
     lim_mag = math.sqrt(max(t_max * t_max - tz * tz, 0.0))
     if lim_mag < lim:
@@ -208,6 +214,10 @@ class OuterLoop:
         self.p = p
         self.kp = (p["KP_OUT_XY"], p["KP_OUT_XY"], p["KP_OUT_Z"])
         self.kd = (p["KD_OUT_XY"], p["KD_OUT_XY"], p["KD_OUT_Z"])
+        # what `update` reads every cycle, read once here (configure runs on every PARAM_SET)
+        self._bounds = (self._thrust_bounds(False), self._thrust_bounds(True))
+        self._tan_phi_max = math.tan(p["PHI_MAX"])
+        self._inv_dt = 1.0 / self.dt
         lpf, td = self.lpf, self.td
         if lpf is None or (lpf.fc, lpf.zeta, lpf.dt) != (p["LPF_OUT_HZ"], p["LPF_OUT_ZETA"], self.dt):
             self.lpf = TustinLowPass2(p["LPF_OUT_HZ"], self.dt, p["LPF_OUT_ZETA"], n=3)
@@ -239,6 +249,9 @@ class OuterLoop:
     def thrust_bounds(self, contact: bool) -> tuple[float, float]:
         """(t_lo, t_hi): the range of the specific thrust t_z = u1/m̂ [m/s²] in force (Table 1's
         a_max^± on the thrust line or on a_des, CONE_ON_THRUST; airborne at least T_MIN_FLIGHT ĝ)."""
+        return self._bounds[1 if contact else 0]
+
+    def _thrust_bounds(self, contact: bool) -> tuple[float, float]:
         P = self.p
         g = P["G_EST"]
         if P["CONE_ON_THRUST"] >= 0.5:
@@ -259,18 +272,32 @@ class OuterLoop:
             self._ref_x2 = [0.0, 0.0, 0.0]
         r, h, dt = P["REF_TD_R"], P["REF_TD_H"], self.dt
         x1, x2 = self._ref_x1, self._ref_x2
-        moving = any(float(c) != 0.0 for c in v_ref) or any(float(c) != 0.0 for c in a_ref)
-        acc = [0.0, 0.0, 0.0]
-        for i in range(3):
-            if moving:          # the mode's ramp: rate-limit its velocity, no position catch-up
-                dv = (float(v_ref[i]) - x2[i]) / h
-                a = float(a_ref[i]) + (r if dv > r else (-r if dv < -r else dv))
-                acc[i] = a      # the feed-forward (see the docstring)
-            else:               # the mode holds: Han's TD onto its position
-                a = fhan(x1[i] - float(p_ref[i]), x2[i], r, h)
-            x1[i] += dt * x2[i]
-            x2[i] += dt * a
-        return list(x1), list(x2), acc
+        v0, v1, v2 = float(v_ref[0]), float(v_ref[1]), float(v_ref[2])
+        a0, a1, a2 = float(a_ref[0]), float(a_ref[1]), float(a_ref[2])
+        y0, y1, y2 = x2
+        if v0 != 0.0 or v1 != 0.0 or v2 != 0.0 or a0 != 0.0 or a1 != 0.0 or a2 != 0.0:
+            # the mode's ramp: rate-limit its velocity, no position catch-up; the result is
+            # also the feed-forward (see the docstring)
+            nr = -r
+            d = (v0 - y0) / h
+            a0 += r if d > r else (nr if d < nr else d)
+            d = (v1 - y1) / h
+            a1 += r if d > r else (nr if d < nr else d)
+            d = (v2 - y2) / h
+            a2 += r if d > r else (nr if d < nr else d)
+            acc = [a0, a1, a2]
+        else:                   # the mode holds: Han's TD onto its position
+            a0 = fhan(x1[0] - float(p_ref[0]), y0, r, h)
+            a1 = fhan(x1[1] - float(p_ref[1]), y1, r, h)
+            a2 = fhan(x1[2] - float(p_ref[2]), y2, r, h)
+            acc = [0.0, 0.0, 0.0]
+        x1[0] += dt * y0
+        x1[1] += dt * y1
+        x1[2] += dt * y2
+        x2[0] = y0 + dt * a0
+        x2[1] = y1 + dt * a1
+        x2[2] = y2 + dt * a2
+        return x1[:], x2[:], acc
 
     def update(self, p, v, p_ref, v_ref, a_ref, yaw_ref: float, eta, mass: float,
                k_nn_eff: float, contact: bool = False, e_pz_override: float | None = None,
@@ -320,18 +347,30 @@ class OuterLoop:
                  k * (kp[1] * ep1 + kd[1] * ev1),
                  k * (kp[2] * epz + kd[2] * evz)]
         self.a_raw = a_raw
-        if not contact and shaped:
-            a_f = self.lpf.step([a_raw[0] + pre[0], a_raw[1] + pre[1], a_raw[2] + pre[2]]).tolist()
-        else:
-            a_f = self.lpf.step(a_raw).tolist()             # 2nd-order pre-warped Tustin
         if contact and P["LPF_CONTACT"] < 0.5:              # Alg. 1's override unfiltered
             a_f = a_raw
-            self.lpf.reset(a_raw)
+            self.lpf.reset(a_raw)                           # (a step first would be overwritten)
+        elif not contact and shaped:
+            a_f = self.lpf.step3(a_raw[0] + pre[0], a_raw[1] + pre[1], a_raw[2] + pre[2])
+        else:
+            a_f = self.lpf.step3(*a_raw)                    # 2nd-order pre-warped Tustin
         self.a_filt = a_f
         g = P["G_EST"]
-        t_lo, t_hi = self.thrust_bounds(contact)
-        tx, ty, tz = thrust_cone(a_f[0] + af0, a_f[1] + af1, a_f[2] + af2, g,
-                                 t_hi - g, t_lo - g, P["PHI_MAX"])
+        t_lo, t_hi = self._bounds[1 if contact else 0]
+        # thrust_cone, with tan φ_max cached
+        a_up, az = t_hi - g, a_f[2] + af2
+        if az > a_up:
+            az = a_up
+        else:
+            a_dn = t_lo - g
+            if az < a_dn:
+                az = a_dn
+        tz = az + g
+        tx, ty = a_f[0] + af0, a_f[1] + af1
+        if tz <= 0.0:
+            tx = ty = 0.0
+        else:
+            tx, ty, tz = _thrust_cone(tx, ty, tz, math.hypot(tx, ty), a_up, g, self._tan_phi_max)
         self.a_des = [tx, ty, tz - g]
         u1, phi_raw, theta_raw = attitude_from_thrust(tx, ty, tz, yaw_ref, mass)   # Eq. 9
         self.u1_out = u1
@@ -347,10 +386,8 @@ class OuterLoop:
             self._eta_ref = tuple(eta)
             self._td_fresh = False
         psi_t = self._eta_ref[2] + wrap_pi(yaw_ref - self._eta_ref[2])   # unwrap onto the TD
-        x1, x2 = self.td.step((phi_raw, theta_raw, psi_t))
-        x1 = x1.tolist()
-        x2 = x2.tolist()
-        inv = 1.0 / self.dt
+        x1, x2 = self.td.step3(phi_raw, theta_raw, psi_t)
+        inv = self._inv_dt
         x2p = self._x2
         dd = ((x2[0] - x2p[0]) * inv, (x2[1] - x2p[1]) * inv, (x2[2] - x2p[2]) * inv)
         self._x2 = x2

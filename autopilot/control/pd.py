@@ -17,7 +17,7 @@ import numpy as np
 from landing_contract.airframe import GRAVITY, NOMINAL, Airframe
 from landing_contract.linalg import cross3
 
-from .allocation import allocate
+from .allocation import allocator_for
 from .base import Inputs
 
 DEFAULTS = {
@@ -42,59 +42,110 @@ def vee(M: np.ndarray) -> np.ndarray:
     return np.array([M[2, 1], M[0, 2], M[1, 0]])
 
 
+def _clip(v: float, lo: float, hi: float) -> float:
+    """np.clip on floats: min(max(v, lo), hi), NaN anywhere gives NaN."""
+    if lo != lo or hi != hi:
+        return math.nan
+    v = lo if lo > v else v
+    return hi if hi < v else v
+
+
 class CascadePD:
+    """The state and the arithmetic are Python floats (elementwise, as numpy would do them);
+    the sums of products (norms, dot products, the 3x3 products) stay numpy calls: BLAS
+    evaluates them with fused multiply-adds, which plain Python cannot reproduce."""
+
     def __init__(self, params: dict[str, float], af: Airframe = NOMINAL):
         self.p, self.af = params, af
         self._I = af.inertia
-        self.i_pos = np.zeros(3)      # ∫ e_p dt [m s]
-        self.i_att = np.zeros(3)      # ∫ e_R dt [rad s]
+        self._I_diag = tuple(np.diag(self._I).tolist())
+        self._i_pos = [0.0, 0.0, 0.0]     # ∫ e_p dt [m s]
+        self._i_att = [0.0, 0.0, 0.0]     # ∫ e_R dt [rad s]
         self.integrate = False
+
+    i_pos = property(lambda self: np.array(self._i_pos))
+    i_att = property(lambda self: np.array(self._i_att))
 
     def thrust_vector(self, x: Inputs) -> np.ndarray:
         """Desired force in the world frame [N]."""
+        return np.array(self._thrust_vector(x))
+
+    def _thrust_vector(self, x: Inputs) -> tuple[float, float, float]:
         P, est, ref = self.p, x.est, x.ref
-        ep, ev = ref.p - est.p, ref.v - est.v
-        ki = np.array([P["PD_KI_XY"], P["PD_KI_XY"], P["PD_KI_Z"]])
+        (rp0, rp1, rp2), (p0, p1, p2) = ref.p.tolist(), est.p.tolist()
+        (rv0, rv1, rv2), (v0, v1, v2) = ref.v.tolist(), est.v.tolist()
+        ep0, ep1, ep2 = rp0 - p0, rp1 - p1, rp2 - p2
+        ev0, ev1, ev2 = rv0 - v0, rv1 - v1, rv2 - v2
+        kixy, kiz = P["PD_KI_XY"], P["PD_KI_Z"]
+        i0, i1, i2 = self._i_pos
         if self.integrate:
-            lim = P["PD_I_POS_MAX"] / np.maximum(ki, 1e-9)
-            self.i_pos = np.clip(self.i_pos + ep * x.dt, -lim, lim)
-        a = np.array([P["PD_KP_XY"] * ep[0] + P["PD_KD_XY"] * ev[0],
-                      P["PD_KP_XY"] * ep[1] + P["PD_KD_XY"] * ev[1],
-                      P["PD_KP_Z"] * ep[2] + P["PD_KD_Z"] * ev[2]]) + ki * self.i_pos + ref.a
-        ah = math.hypot(a[0], a[1])
-        if ah > P["PD_ACC_MAX"]:
-            a[:2] *= P["PD_ACC_MAX"] / ah
-        f = self.af.mass * (a + np.array([0.0, 0.0, GRAVITY]))
-        f[2] = max(f[2], 0.1 * self.af.mass * GRAVITY)
-        fh, tmax = math.hypot(f[0], f[1]), math.tan(P["PD_TILT_MAX"])
-        if fh > f[2] * tmax:
-            f[:2] *= f[2] * tmax / fh
-        return f
+            imax, dt = P["PD_I_POS_MAX"], x.dt
+            lxy, lz = imax / max(kixy, 1e-9), imax / max(kiz, 1e-9)
+            i0 = _clip(i0 + ep0 * dt, -lxy, lxy)
+            i1 = _clip(i1 + ep1 * dt, -lxy, lxy)
+            i2 = _clip(i2 + ep2 * dt, -lz, lz)
+            self._i_pos = [i0, i1, i2]
+        kpxy, kdxy = P["PD_KP_XY"], P["PD_KD_XY"]
+        ra0, ra1, ra2 = ref.a.tolist()
+        a0 = kpxy * ep0 + kdxy * ev0 + kixy * i0 + ra0
+        a1 = kpxy * ep1 + kdxy * ev1 + kixy * i1 + ra1
+        a2 = P["PD_KP_Z"] * ep2 + P["PD_KD_Z"] * ev2 + kiz * i2 + ra2
+        ah = math.hypot(a0, a1)
+        amax = P["PD_ACC_MAX"]
+        if ah > amax:
+            k = amax / ah
+            a0 *= k
+            a1 *= k
+        m = self.af.mass
+        f0, f1, f2 = m * (a0 + 0.0), m * (a1 + 0.0), m * (a2 + GRAVITY)
+        f2 = max(f2, 0.1 * m * GRAVITY)
+        fh, tmax = math.hypot(f0, f1), math.tan(P["PD_TILT_MAX"])
+        if fh > f2 * tmax:
+            k = f2 * tmax / fh
+            f0 *= k
+            f1 *= k
+        return f0, f1, f2
 
     def attitude_torque(self, R: np.ndarray, omega: np.ndarray, R_d: np.ndarray, dt: float) -> np.ndarray:
         P = self.p
-        e_R = 0.5 * vee(R_d.T @ R - R.T @ R_d)
+        M = (R_d.T @ R - R.T @ R_d).tolist()
+        e0, e1, e2 = 0.5 * M[2][1], 0.5 * M[0][2], 0.5 * M[1][0]      # ½ vee(R_dᵀR - RᵀR_d)
         wn, z, wy = P["PD_ATT_W"], P["PD_ATT_Z"], P["PD_YAW_W"]
-        kR = np.array([wn * wn, wn * wn, wy * wy])
-        kw = np.array([2 * z * wn, 2 * z * wn, 2 * z * wy])
+        kr, kry = wn * wn, wy * wy
+        kw, kwy = 2 * z * wn, 2 * z * wy
         I = self._I
         ki = P["PD_KI_ATT"]
+        i0, i1, i2 = self._i_att
         if self.integrate and ki > 0:
-            lim = P["PD_I_ATT_MAX"] / (ki * np.diag(I))
-            self.i_att = np.clip(self.i_att + e_R * dt, -lim, lim)
-        return I @ (-kR * e_R - kw * omega - ki * self.i_att) + cross3(omega, I @ omega)
+            imax = P["PD_I_ATT_MAX"]
+            Ixx, Iyy, Izz = self._I_diag
+            l0, l1, l2 = imax / (ki * Ixx), imax / (ki * Iyy), imax / (ki * Izz)
+            i0 = _clip(i0 + e0 * dt, -l0, l0)
+            i1 = _clip(i1 + e1 * dt, -l1, l1)
+            i2 = _clip(i2 + e2 * dt, -l2, l2)
+            self._i_att = [i0, i1, i2]
+        w0, w1, w2 = omega.tolist()
+        v = np.array([-kr * e0 - kw * w0 - ki * i0, -kr * e1 - kw * w1 - ki * i1,
+                      -kry * e2 - kwy * w2 - ki * i2])
+        return I @ v + cross3(omega, I @ omega)
 
     def update(self, x: Inputs) -> tuple[np.ndarray, dict]:
-        self.integrate = not any(x.switches)
-        f = self.thrust_vector(x)
+        sw = x.switches
+        self.integrate = not (sw[0] or sw[1] or sw[2] or sw[3]) if len(sw) == 4 else not any(sw)
+        f0, f1, f2 = self._thrust_vector(x)
+        f = np.array((f0, f1, f2))
         R = x.est.R
-        b3 = f / np.linalg.norm(f)
-        c1 = np.array([math.cos(x.ref.yaw), math.sin(x.ref.yaw), 0.0])
-        b2 = cross3(b3, c1)
+        n = math.sqrt(f.dot(f))                            # np.linalg.norm(f)
+        b30, b31, b32 = f0 / n, f1 / n, f2 / n
+        c10, c11 = math.cos(x.ref.yaw), math.sin(x.ref.yaw)  # c1 = (cos ψ, sin ψ, 0)
+        b2 = np.array((b31 * 0.0 - b32 * c11, b32 * c10 - b30 * 0.0, b30 * c11 - b31 * c10))
         b2 /= math.sqrt(b2 @ b2)
-        R_d = np.column_stack([cross3(b2, b3), b2, b3])
+        b20, b21, b22 = b2.tolist()
+        R_d = np.array([[b21 * b32 - b22 * b31, b20, b30],            # [b2 × b3, b2, b3]
+                        [b22 * b30 - b20 * b32, b21, b31],
+                        [b20 * b31 - b21 * b30, b22, b32]])
         u1 = float(f @ R[:, 2])
-        tau = self.attitude_torque(R, x.est.omega, R_d, x.dt)
-        alloc = allocate(np.array([u1, *tau]), np.ones(4), self.af)
-        return alloc.thrust, {"u1": u1, "tau_x": tau[0], "tau_y": tau[1], "tau_z": tau[2],
-                              "saturated": float(alloc.saturated)}
+        t0, t1, t2 = self.attitude_torque(R, x.est.omega, R_d, x.dt).tolist()
+        F, _, saturated = allocator_for(self.af).allocate_lists((u1, t0, t1, t2), (1, 1, 1, 1))
+        return np.array(F), {"u1": u1, "tau_x": t0, "tau_y": t1, "tau_z": t2,
+                             "saturated": float(saturated)}

@@ -157,6 +157,15 @@ def defaults_for(features: Features) -> dict[str, float]:
     return {k: v for k, v in d.items() if k not in drop}
 
 
+_N_LEGS = {tuple(bool(b >> i & 1) for i in range(4)): (b & 1) + (b >> 1 & 1) + (b >> 2 & 1) + (b >> 3)
+           for b in range(16)}                     # switch flags -> N_legs (Alg. 1 line 1)
+
+
+def _floats(a) -> list:
+    """A vector of the loop's inputs as a list of floats (`tolist` for its float arrays)."""
+    return a.tolist() if type(a) is np.ndarray else [float(c) for c in a]
+
+
 class ZmpMracCascade:
     """Outer loop -> MRAC-NN (+ ZMP anchoring in contact) -> allocation, per `Features`."""
 
@@ -189,6 +198,13 @@ class ZmpMracCascade:
             self.allocator = Allocator(self.af, weights=w)            # airborne
             self.allocator_c = Allocator(self.af, weights=wc)         # contact phase
             self._alloc_w = (w, wc)
+        # the per-cycle reads of `step`, read once here
+        af = self.af
+        self._knn_nominal_airborne = p["KNN_OUT_FLIGHT"] < 0.5
+        self._z_b, self._tau_z_max, self._f_idle = p["Z_B"], p["TAU_Z_MAX"], p["F_IDLE"]
+        self._yaw_jr_comp = p["YAW_JR_COMP"] > 0.5
+        self._jr, self._two_k_tau, self._four_k_b = af.j_prop + af.j_motor, 2.0 * af.k_tau, 4.0 * af.k_b
+        self._tz_gain_key = None                  # (m̂, dt) of the cached yaw pre-filter gain
 
     def reset(self) -> None:
         self.outer.reset()
@@ -214,10 +230,13 @@ class ZmpMracCascade:
             return Output(np.zeros(4), tel)
         p, feat = self.p, self.features
         est, imu, ref, sw = x.est, x.imu, x.ref, x.switches
-        n_legs = int(sw[0]) + int(sw[1]) + int(sw[2]) + int(sw[3])
+        n_legs = _N_LEGS.get(sw) if type(sw) is tuple else None
+        if n_legs is None:
+            n_legs = int(sw[0]) + int(sw[1]) + int(sw[2]) + int(sw[3])
+        f_imu, g_imu = _floats(imu.specific_force), _floats(imu.gyro)
         # 0. The estimator stream, IMU-aided (`StateFilter`: Table 1's estimator noise is white).
-        p_f, v_f, R_f, w_f = self.state_filter.update(est.p, est.v, est.q, est.omega,
-                                                      imu.specific_force, imu.gyro, x.dt)
+        pos, vel, R_f, omega = self.state_filter.update_lists(
+            _floats(est.p), _floats(est.v), _floats(est.q), _floats(est.omega), f_imu, g_imu, x.dt)
 
         # 1. Contact latch (§2.3.2) and the parameter estimator (§2.3.5).
         if ref.landing:
@@ -228,17 +247,19 @@ class ZmpMracCascade:
             self.zmp.end_contact()
         contact = self.contact
         pe = self.estimator
-        pe.update(est.t, x.dt, self._u1_prev, self._tau_prev, imu.specific_force, imu.gyro,
-                  R_f, (not contact) and n_legs == 0, ref.landing, self._sat_prev,
-                  math.sqrt(float(v_f @ v_f)))
+        if pe.locked:                                       # (a locked estimator reads no input)
+            speed = 0.0
+        else:
+            v_f = np.array(vel)
+            speed = math.sqrt(float(v_f @ v_f))
+        pe.update(est.t, x.dt, self._u1_prev, self._tau_prev, f_imu, g_imu, R_f,
+                  (not contact) and n_legs == 0, ref.landing, self._sat_prev, speed)
         m = pe.mass
-        I = pe.inertia
-        inertia = (float(I[0, 0]), float(I[1, 1]), float(I[2, 2]))
-        pos, vel, omega = p_f.tolist(), v_f.tolist(), w_f.tolist()
-        eta = euler_zyx(R_f.tolist())
+        inertia = pe.inertia_diag
+        eta = euler_zyx(R_f)
         knn = self.mrac.k_nn_eff
-        if not contact and p["KNN_OUT_FLIGHT"] < 0.5:        # Eq. 8's multiplier airborne
-            knn = p["Z_B"]
+        if not contact and self._knn_nominal_airborne:      # Eq. 8's multiplier airborne
+            knn = self._z_b
         pd_scale = self.alpha_pd if contact else 1.0        # Alg. 1 line 4 (Remark 1)
 
         # 2. ZMP anchoring, Algorithm 1 (contact phase only).
@@ -246,7 +267,7 @@ class ZmpMracCascade:
         if contact:
             kp_in = p["KP_IN"]
             tzx, tzy, e_pz, hold_vz, fixed = self.zmp.step(
-                sw, imu.specific_force.tolist(), imu.gyro.tolist(), vel, omega, m, inertia,
+                sw, f_imu, g_imu, vel, omega, m, inertia,
                 self._u1_prev, self._tau_prev[0], self._tau_prev[1], kp_in, kp_in,
                 p["A_MAX_DN"], p["G_EST"], p["KP_OUT_Z"] * pd_scale, knn)
         else:
@@ -274,25 +295,26 @@ class ZmpMracCascade:
             u1 = 0.0
         tx += tzx
         ty += tzy
-        tzm = p["TAU_Z_MAX"]
+        tzm = self._tau_z_max
         tz = tzm if tz > tzm else (-tzm if tz < -tzm else tz)
-        if p["YAW_JR_COMP"] > 0.5:                          # 1/(1 + s T_J), see DEFAULTS
-            af = self.af
-            t_j = (af.j_prop + af.j_motor) / (2.0 * af.k_tau * math.sqrt(m * p["G_EST"] / (4.0 * af.k_b)))
-            self._tz_f += -math.expm1(-x.dt / t_j) * (tz - self._tz_f)
+        if self._yaw_jr_comp:                               # 1/(1 + s T_J), see DEFAULTS
+            if self._tz_gain_key != (m, x.dt):              # T_J follows m̂ (fixed once locked)
+                t_j = self._jr / (self._two_k_tau * math.sqrt(m * p["G_EST"] / self._four_k_b))
+                self._tz_gain = -math.expm1(-x.dt / t_j)
+                self._tz_gain_key = (m, x.dt)
+            self._tz_f += self._tz_gain * (tz - self._tz_f)
             tz = self._tz_f
         allocator = self.allocator_c if contact else self.allocator
-        alloc = allocator.allocate((u1, tx, ty, tz), self._sign, fixed,
-                                   None if contact else p["F_IDLE"])
-        F = alloc.thrust
-        self._sat_prev = alloc.saturated
-        f1, f2, f3, f4 = F.tolist()
+        F, used_qp, saturated = allocator.allocate_lists((u1, tx, ty, tz), self._sign, fixed,
+                                                         None if contact else self._f_idle)
+        self._sat_prev = saturated
+        f1, f2, f3, f4 = F
         l = self.af.arm
         self._u1_prev = f1 + f2 + f3 + f4
         self._tau_prev = (l * (f4 - f2), l * (f3 - f1), tz)
         self._sign = [1 if f1 >= 0.0 else -1, 1 if f2 >= 0.0 else -1,
                       1 if f3 >= 0.0 else -1, 1 if f4 >= 0.0 else -1]
-        self._F = F
+        F = self._F = np.array(F)
 
         z = self.zmp
         tel = {
@@ -308,7 +330,7 @@ class ZmpMracCascade:
             "u1_out": u1_out, "u1": u1, "tau_x": tx, "tau_y": ty, "tau_z": tz,
             "phi_ref": eta_ref[0], "theta_ref": eta_ref[1], "psi_ref": eta_ref[2],
             "thrust_1": f1, "thrust_2": f2, "thrust_3": f3, "thrust_4": f4,
-            "used_qp": float(alloc.used_qp), "saturated": float(alloc.saturated),
+            "used_qp": float(used_qp), "saturated": float(saturated),
             "mass_hat": m, "m_hat": m,
             "ixx_hat": inertia[0], "iyy_hat": inertia[1], "izz_hat": inertia[2],
             "u_nn3": u_nn3, "r_z": mrac.r_bar[0], "r_phi": mrac.r_bar[1],

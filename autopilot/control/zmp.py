@@ -350,9 +350,7 @@ class ZmpAnchoring:
         xr = c if xr > c else (-c if xr < -c else xr)
         yr = c if yr > c else (-c if yr < -c else yr)
         self.x_raw, self.y_raw, self.f_z = xr, yr, fz
-        x1, x2 = self.td.step((xr, yr))
-        x, y = float(x1[0]), float(x1[1])
-        vx, vy = float(x2[0]), float(x2[1])
+        (x, y), (vx, vy) = self.td.step_lists((xr, yr))
         self.x_zmp, self.y_zmp, self.vx_zmp, self.vy_zmp = x, y, vx, vy
 
         # Lines 5-21: penetration, barrier, rational expansion, ZMP error.

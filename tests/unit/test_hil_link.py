@@ -101,3 +101,51 @@ def test_delay_line_holds_each_command_exactly_its_delay():
     assert line.pop_due(0.003) == "b"
     line.push(0.004, "c"), line.push(0.005, "d")
     assert line.pop_due(0.010) == "d" and len(line) == 0      # the newest due one wins
+
+
+def test_autopilot_decoder_gives_the_assemblers_samples_bit_for_bit():
+    """autopilot.hil.SampleDecoder (struct fast path) against pymavlink + SensorAssembler; a
+    datagram it does not fully understand (a corrupted CRC here) is left to pymavlink."""
+    from autopilot.hil import RESET, SampleDecoder
+
+    rng = np.random.default_rng(5)
+    vehicle = MavUdp.ephemeral(hil.SYSTEM, hil.COMP_VEHICLE)
+    dec, asm = SampleDecoder(), hil.SensorAssembler()
+    for k in range(200):
+        s = hil.SensorSample(1000 * k, rng.normal(size=3) * 10, rng.normal(size=3), rng.normal(size=3) * 5,
+                             random_quat(rng), rng.normal(size=3), rng.normal(size=3), k % 16)
+        data = vehicle.pack(hil.sensor_messages(s))
+        frames = dec.frames(data)
+        assert frames is not None
+        got = []
+        dec.add_frames(frames, got)
+        mav = d.MAVLink(None)
+        want = [asm.add(m) for m in mav.parse_buffer(data)][-1]
+        (g,) = got
+        for name in ("accel", "gyro", "p", "q", "v", "w"):
+            assert getattr(g, name).tobytes() == getattr(want, name).tobytes(), name
+        assert (g.t_us, g.switches) == (want.t_us, want.switches)
+        assert g.R.tobytes() == quat_to_matrix(want.q).tobytes()
+    got = []
+    dec.add_frames(dec.frames(vehicle.pack([hil.reset_message(0)])), got)
+    assert got == [RESET]
+    bad = bytearray(data)
+    bad[-1] ^= 0xFF
+    assert dec.frames(bytes(bad)) is None
+    vehicle.close()
+
+
+def test_actuator_encoder_bytes_equal_pymavlink():
+    from autopilot.hil import ActuatorEncoder
+
+    rng = np.random.default_rng(6)
+    mav = d.MAVLink(None, srcSystem=hil.SYSTEM, srcComponent=hil.COMP_AUTOPILOT)
+    enc = ActuatorEncoder(mav)
+    special = [0.0, -0.0, 1.0, -1.0, float("nan"), float("inf"), 1e-45, 0.1]
+    for k in range(2000):
+        u = ([special[(k + 3 * j) % len(special)] for j in range(4)] if k < 200
+             else (rng.uniform(-1, 1, 4) * (rng.random(4) > 0.2)).tolist())
+        t = 0 if k % 5 == 0 else int(rng.integers(0, 2**40))
+        mav.seq = k % 256
+        armed, lockstep = bool(k & 1), bool(k & 2)
+        assert enc.encode(t, u, armed, lockstep) == hil.actuator_message(t, u, armed, lockstep).pack(mav)
