@@ -26,7 +26,7 @@ from landing_contract.airframe import Airframe
 from landing_contract.hil import flip
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.outcome import Outcome, penalty
-from landing_contract.ports import Ports, free_instance
+from landing_contract.ports import Ports, free_instance, release_instance
 from landing_contract.scenario import PLATFORM_THICKNESS
 
 from .client import GroundStation, LinkError
@@ -171,6 +171,8 @@ class Flight:
         except BaseException as e:
             self._abort(e)
             raise
+        finally:
+            release_instance(self.instance)     # a no-op unless free_instance claimed it here
 
     def _configure_controller(self) -> None:
         c = self.scenario["controller"]

@@ -11,11 +11,20 @@ by the instance number N, so stacks 0, 1, 2, ... run side by side (as PX4's mult
 """
 from __future__ import annotations
 
+import fcntl
+import os
 import socket
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 MAX_INSTANCES = 100
 HOST = "127.0.0.1"
+#: run directory: the stacks' pid and stderr files (tests move it into their checkout)
+RUN_DIR = Path(os.environ.get("SITL_RUN_DIR", Path(tempfile.gettempdir()) / "incline-sitl"))
+#: the instance claims are machine-wide, whatever RUN_DIR a checkout or test run uses
+CLAIM_DIR = Path(tempfile.gettempdir()) / "incline-sitl-claims"
+_CLAIMS: dict[int, int] = {}          # instance -> fd of its held lock file (this process)
 
 
 @dataclass(frozen=True)
@@ -80,9 +89,36 @@ def bind_udp(port: int, host: str = HOST, what: str = "") -> socket.socket:
     return s
 
 
+def _claim(n: int) -> bool:
+    """Take instance n's lock file (flock, released by the kernel if the process dies)."""
+    if n in _CLAIMS:
+        return False
+    CLAIM_DIR.mkdir(parents=True, exist_ok=True)
+    fd = os.open(CLAIM_DIR / f"instance-{n}.lock", os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        return False
+    _CLAIMS[n] = fd
+    return True
+
+
+def release_instance(n: int) -> None:
+    """Give back an instance taken by `free_instance`."""
+    fd = _CLAIMS.pop(n, None)
+    if fd is not None:
+        os.close(fd)
+
+
 def free_instance(start: int = 0) -> int:
-    """The first instance number whose UDP ports can all be bound right now."""
+    """The first instance number not claimed by another process and whose ports can all be
+    bound right now; it stays claimed for this process until `release_instance`. The claim
+    closes the race of two flights started at once picking the same free ports (they then
+    received each other's MAVLink commands: a flight was disarmed by the other's end)."""
     for n in range(start, MAX_INSTANCES):
+        if not _claim(n):
+            continue
         p = Ports(n)
         socks = []
         try:
@@ -95,6 +131,7 @@ def free_instance(start: int = 0) -> int:
                 t.bind((HOST, port))
             return n
         except (PortBusy, OSError):
+            release_instance(n)
             continue
         finally:
             for s in socks:

@@ -11,14 +11,11 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from landing_contract.ports import Ports
-
-RUN_DIR = Path(os.environ.get("SITL_RUN_DIR", Path(tempfile.gettempdir()) / "incline-sitl"))
+from landing_contract.ports import RUN_DIR, Ports
 
 
 @dataclass
