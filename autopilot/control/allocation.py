@@ -177,29 +177,9 @@ class Allocator:
 
     @staticmethod
     def _spd_solve(N, g):
-        """Gaussian elimination for a small symmetric positive-definite system (no pivoting)."""
-        n = len(g)
-        if n <= 4:
-            return _SPD_SOLVE[n](N, g)
-        N = [row[:] for row in N]
-        g = g[:]
-        for k in range(n):
-            piv = N[k][k]
-            for i in range(k + 1, n):
-                f = N[i][k] / piv
-                if f != 0.0:
-                    Ni, Nk = N[i], N[k]
-                    for j in range(k, n):
-                        Ni[j] -= f * Nk[j]
-                    g[i] -= f * g[k]
-        x = [0.0] * n
-        for k in range(n - 1, -1, -1):
-            acc = g[k]
-            Nk = N[k]
-            for j in range(k + 1, n):
-                acc -= Nk[j] * x[j]
-            x[k] = acc / Nk[k]
-        return x
+        """Gaussian elimination for a small symmetric positive-definite system (no pivoting),
+        n <= 4 rotors: unrolled per size (`_spd1` .. `_spd4`), the 1 kHz path's bounded step."""
+        return _SPD_SOLVE[len(g)](N, g)
 
     def _pin_and_solve(self, G, c, F, free, state, lo, hi, allow_pin: bool = True):
         """Weighted LS on the free, unpinned rotors (normal equations G_aa F_a = c_a - G_ab F_b);
@@ -380,8 +360,8 @@ def _spd1(N, g):
 
 
 def _spd2(N, g):
-    """`Allocator._spd_solve` for n = 2, unrolled: the same operations in the same order (the
-    eliminated sub-diagonal entries, never read again, are not updated)."""
+    """Row elimination, then back substitution (the eliminated sub-diagonal entries, never read
+    again, are not updated); `_spd3`, `_spd4` are the same for 3 and 4 unknowns."""
     (a00, a01), (a10, a11) = N
     g0, g1 = g
     f = a10 / a00

@@ -169,3 +169,15 @@ def test_weights_put_roll_and_pitch_before_a_saturated_collective():
     equal = Allocator(AF).allocate(U, np.ones(4), f_low=0.3)
     assert wrench_from_thrust(rp_first.thrust, AF)[1] > 0.95      # (yaw, weight 1, gives way)
     assert wrench_from_thrust(equal.thrust, AF)[1] < 0.1           # all four at f_max
+
+
+@given(st.integers(1, 4), st.integers(0, 2**32 - 1))
+@settings(max_examples=200, deadline=None)
+def test_small_spd_solve_matches_numpy(n, seed):
+    """The unrolled eliminations of the bounded step solve N x = g for any SPD N (n <= 4)."""
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(n, n))
+    N = A @ A.T + n * np.eye(n)
+    g = rng.normal(size=n)
+    x = Allocator._spd_solve(N.tolist(), g.tolist())
+    np.testing.assert_allclose(x, np.linalg.solve(N, g), rtol=1e-9, atol=1e-12)
