@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from landing_contract.ports import free_instance
+from landing_contract.ports import free_instance, release_instance
 from landing_contract.scenario import ScenarioError, load, merge
 
 SCHEMA = """
@@ -135,27 +135,30 @@ class Campaign:
         ctx = mp.get_context("spawn")
         manager = ctx.Manager()
         instances = manager.Queue()
-        n = first_instance                 # free ones only: another campaign or stack may run
+        claimed = []                       # free ones only: another campaign or stack may run
         for _ in range(self.workers):
-            n = free_instance(n)
-            instances.put(n)
-            n += 1
-        t0 = time.monotonic()
-        with ProcessPoolExecutor(self.workers, mp_context=ctx) as pool:
-            futs = {pool.submit(_fly, p, s, str(self.log_dir), instances): (p, s) for p, s in todo}
-            for n, fut in enumerate(as_completed(futs), 1):
-                p, s = futs[fut]
-                r = fut.result()
-                con.execute(f"INSERT OR REPLACE INTO flights ({', '.join(COLUMNS)})"
-                            f" VALUES ({', '.join('?' * len(COLUMNS))})", (
-                    json.dumps(p, sort_keys=True), json.dumps(s), r["success"], r["reason"], r.get("t_impact"),
-                    r.get("t_stab"), r.get("drift"), r["J"], r.get("log"), r.get("wall_s"), r.get("sim_s"),
-                    r["error"], time.strftime("%Y-%m-%dT%H:%M:%S"), r.get("v_impact")))
-                con.commit()
-                j = "-" if r["J"] is None else f"{r['J']:.0f}"
-                progress(f"  [{n}/{len(todo)}] {json.dumps(p)}: {r['reason']} J={j}"
-                         + (f" ({r['error']})" if r["error"] else "") + f"  {time.monotonic() - t0:.0f} s")
-        manager.shutdown()
+            claimed.append(free_instance(claimed[-1] + 1 if claimed else first_instance))
+            instances.put(claimed[-1])
+        try:
+            t0 = time.monotonic()
+            with ProcessPoolExecutor(self.workers, mp_context=ctx) as pool:
+                futs = {pool.submit(_fly, p, s, str(self.log_dir), instances): (p, s) for p, s in todo}
+                for n, fut in enumerate(as_completed(futs), 1):
+                    p, s = futs[fut]
+                    r = fut.result()
+                    con.execute(f"INSERT OR REPLACE INTO flights ({', '.join(COLUMNS)})"
+                                f" VALUES ({', '.join('?' * len(COLUMNS))})", (
+                        json.dumps(p, sort_keys=True), json.dumps(s), r["success"], r["reason"], r.get("t_impact"),
+                        r.get("t_stab"), r.get("drift"), r["J"], r.get("log"), r.get("wall_s"), r.get("sim_s"),
+                        r["error"], time.strftime("%Y-%m-%dT%H:%M:%S"), r.get("v_impact")))
+                    con.commit()
+                    j = "-" if r["J"] is None else f"{r['J']:.0f}"
+                    progress(f"  [{n}/{len(todo)}] {json.dumps(p)}: {r['reason']} J={j}"
+                             + (f" ({r['error']})" if r["error"] else "") + f"  {time.monotonic() - t0:.0f} s")
+        finally:
+            manager.shutdown()
+            for n in claimed:
+                release_instance(n)
         return con
 
 

@@ -27,7 +27,7 @@ from landing_contract.hil import flip
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.outcome import Outcome, penalty
 from landing_contract.ports import Ports, free_instance, release_instance
-from landing_contract.scenario import PLATFORM_THICKNESS
+from landing_contract.scenario import platform_rise
 
 from .client import GroundStation, LinkError
 from .recorder import Recorder
@@ -65,8 +65,7 @@ def mission_items(scenario: dict, world: dict, af: Airframe) -> list[tuple]:
     direction = np.array([0.0, 0.0, -1.0]) if m["approach"] == "vertical" else -n
     speed = m["impact_speed"]
     # the transit clears the platform's uphill edge (it faces the take-off point) by 0.7 m
-    edge = (world["platform_center"][2] + world["platform_size"][0] / 2 * math.sin(alpha)
-            + PLATFORM_THICKNESS / 2 * math.cos(alpha))
+    edge = world["platform_center"][2] + platform_rise(world)
     cruise = max(m["altitude"], touch[2] + m["gate_height"], touch[2] + speed * speed / 10.0 + 0.7,
                  edge + 0.7)
     above = np.array([touch[0], touch[1], cruise])

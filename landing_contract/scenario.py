@@ -81,6 +81,14 @@ PLATFORM_THICKNESS = 0.10    # [m] the platform box's thickness
 PLATFORM_CLEARANCE = 0.30    # [m] default height of the platform's lowest edge above the ground
 
 
+def platform_rise(world: dict) -> float:
+    """How far the tilted platform box reaches above (and below) its centre [m]: half its
+    length along the slope times sin α plus half its thickness times cos α. Takes a scenario's
+    [world] or the vehicle's world description (both have incline_deg, platform_size)."""
+    a = math.radians(world["incline_deg"])
+    return world["platform_size"][0] / 2 * math.sin(a) + PLATFORM_THICKNESS / 2 * math.cos(a)
+
+
 def platform_center_height(world: dict) -> float:
     """Height of the platform's centre [m]: `world.platform_height`, or by default the height
     that keeps the tilted platform's lowest edge PLATFORM_CLEARANCE above the ground (at least
@@ -88,9 +96,7 @@ def platform_center_height(world: dict) -> float:
     that a short slide would touch the ground, a failure, long before the edge is reached."""
     if world.get("platform_height") is not None:
         return float(world["platform_height"])
-    a = math.radians(world["incline_deg"])
-    half = world["platform_size"][0] / 2
-    return max(0.5, half * math.sin(a) + PLATFORM_THICKNESS / 2 * math.cos(a) + PLATFORM_CLEARANCE)
+    return max(0.5, platform_rise(world) + PLATFORM_CLEARANCE)
 
 
 def defaults() -> dict:
@@ -100,9 +106,9 @@ def defaults() -> dict:
     return d
 
 
-def _check(where: str, key: str, value: Any, spec: Any) -> Any:
-    if value is None and key == "world.platform_height":
-        return None                      # its default: derived from the incline
+def _check(where: str, key: str, value: Any, spec: Any, default: Any = 0) -> Any:
+    if value is None and default is None:
+        return None                      # "not set": a default derived at use (platform_height)
     if isinstance(spec, tuple):
         if value not in spec:
             raise ScenarioError(f"{where}: key '{key}' must be one of {', '.join(map(repr, spec))},"
@@ -122,7 +128,7 @@ def merge(base: dict, overrides: dict, where: str = "scenario") -> dict:
     out = copy.deepcopy(base)
     for k, v in overrides.items():
         if k in TOP:
-            out[k] = _check(where, k, v, TOP[k][0])
+            out[k] = _check(where, k, v, *TOP[k])
         elif k in SCHEMA:
             if not isinstance(v, dict):
                 raise ScenarioError(f"{where}: [{k}] must be a table")
@@ -130,7 +136,7 @@ def merge(base: dict, overrides: dict, where: str = "scenario") -> dict:
                 if kk not in SCHEMA[k]:
                     raise ScenarioError(f"{where}: unknown key '{k}.{kk}'; expected one of"
                                         f" {', '.join(SCHEMA[k])}")
-                out[k][kk] = _check(where, f"{k}.{kk}", vv, SCHEMA[k][kk][0])
+                out[k][kk] = _check(where, f"{k}.{kk}", vv, *SCHEMA[k][kk])
         elif k == "campaign":
             out[k] = copy.deepcopy(v)     # expanded by the campaign runner
         else:
