@@ -27,6 +27,14 @@ DEFAULT_DESCENT = 0.7       # [m/s] NAV_LAND speed unless DO_CHANGE_SPEED says o
 APPROACH_ACCEL = 5.0        # [m/s^2] acceleration along the final approach
 APPROACH_HOLD_S = 2.0       # [s] at constant speed before the impact
 APPROACH_TRIM_GAIN = 3.0    # [1/s] integral gain of the approach-speed trim
+# Leash of the approach reference [m]: at most APPROACH_LEAD_M + APPROACH_LEAD_S * speed ahead of
+# the vehicle along the line. Without it a vehicle that could not follow (its descent limited by
+# the thrust floor, the rotor inflow and a large CoM offset) was left behind by 5-16 m, the trim
+# wound up to +50 % and the inner loop's z row asked for hundreds of m/s² (seen: 40°, 5-6 m/s,
+# seed 2); the tilt then flipped the vehicle in a normal approach. Tracking controllers lag by
+# ~0.5-0.9 m at 5 m/s (baseline, same case), inside the leash.
+APPROACH_LEAD_M = 0.3
+APPROACH_LEAD_S = 0.2
 ACCEPT_RADIUS = 0.15        # [m]
 SETTLE_SPEED = 0.25         # [m/s] a waypoint counts as reached below this speed
 
@@ -194,14 +202,19 @@ class Modes:
         elif ph == "descend":
             a = self._approach
             a["v"] = min(a["speed"], a["v"] + APPROACH_ACCEL * dt)
-            if a["v"] >= a["speed"]:
+            lead = float((a["p"] - p) @ a["dir"])
+            leash = APPROACH_LEAD_M + APPROACH_LEAD_S * a["speed"]
+            if a["v"] >= a["speed"] and lead < 0.5 * leash:
                 # speed trim: an integral on the measured speed along the line, so the impact
                 # speed is the requested one whatever the controller's tracking lag (descent
-                # inflow raises rotor thrust, ground effect cushions the last decimetres)
+                # inflow raises rotor thrust, ground effect cushions the last decimetres);
+                # only while the vehicle tracks the reference (anti-windup): a vehicle half a
+                # leash behind is at the limit of what it can do, not lagging
                 err = a["speed"] - float(v @ a["dir"])
                 a["trim"] = float(np.clip(a["trim"] + APPROACH_TRIM_GAIN * err * dt, -0.5 * a["speed"], 0.5 * a["speed"]))
             v_cmd = a["v"] + a["trim"]
-            a["p"] = a["p"] + a["dir"] * v_cmd * dt
+            if lead < leash:
+                a["p"] = a["p"] + a["dir"] * v_cmd * dt
             self.ref.p, self.ref.v = a["p"].copy(), a["dir"] * v_cmd
             self.ref.a = a["dir"] * APPROACH_ACCEL if a["v"] < a["speed"] else np.zeros(3)
             self.ref.landing = True
