@@ -30,11 +30,11 @@ APPROACH_TRIM_GAIN = 3.0    # [1/s] integral gain of the approach-speed trim
 # Leash of the approach reference [m]: at most APPROACH_LEAD_M + APPROACH_LEAD_S * speed ahead of
 # the vehicle along the line. Without it a vehicle that could not follow (its descent limited by
 # the thrust floor, the rotor inflow and a large CoM offset) was left behind by 5-16 m, the trim
-# wound up to +50 % and the inner loop's z row asked for hundreds of m/s² (seen: 40°, 5-6 m/s,
-# seed 2); the tilt then flipped the vehicle in a normal approach. Tracking controllers lag by
-# ~0.5-0.9 m at 5 m/s (baseline, same case), inside the leash.
-APPROACH_LEAD_M = 0.3
-APPROACH_LEAD_S = 0.2
+# wound up to +50 % and the inner loop's z row asked for thousands of m/s² (seen: `proposed`,
+# 40°, 5-6 m/s, seed 2). Tracking controllers lag by
+# ~0.5-1.0 m at 5 m/s (baseline, same case), inside half the leash (where the trim may grow).
+APPROACH_LEAD_M = 0.5
+APPROACH_LEAD_S = 0.3
 ACCEPT_RADIUS = 0.15        # [m]
 SETTLE_SPEED = 0.25         # [m/s] a waypoint counts as reached below this speed
 
@@ -204,19 +204,26 @@ class Modes:
             a["v"] = min(a["speed"], a["v"] + APPROACH_ACCEL * dt)
             lead = float((a["p"] - p) @ a["dir"])
             leash = APPROACH_LEAD_M + APPROACH_LEAD_S * a["speed"]
-            if a["v"] >= a["speed"] and lead < 0.5 * leash:
+            err = a["speed"] - float(v @ a["dir"])
+            if a["v"] >= a["speed"] and (lead < 0.5 * leash or err < 0.0):
                 # speed trim: an integral on the measured speed along the line, so the impact
                 # speed is the requested one whatever the controller's tracking lag (descent
-                # inflow raises rotor thrust, ground effect cushions the last decimetres);
-                # only while the vehicle tracks the reference (anti-windup): a vehicle half a
-                # leash behind is at the limit of what it can do, not lagging
-                err = a["speed"] - float(v @ a["dir"])
+                # inflow raises rotor thrust, ground effect cushions the last decimetres).
+                # Anti-windup: it does not grow while the vehicle is more than half a leash
+                # behind (at the limit of what it can do, not lagging); it may always shrink
+                # (a vehicle catching up on its ramp lag is faster than the reference)
                 a["trim"] = float(np.clip(a["trim"] + APPROACH_TRIM_GAIN * err * dt, -0.5 * a["speed"], 0.5 * a["speed"]))
             v_cmd = a["v"] + a["trim"]
-            if lead < leash:
-                a["p"] = a["p"] + a["dir"] * v_cmd * dt
+            leashed = lead >= leash
+            if leashed:
+                # on the leash the reference moves no faster than the vehicle does along the
+                # line, and says so in its velocity (a controller's reference shaper that
+                # integrates v_ref would otherwise run away from the held position)
+                v_cmd = min(v_cmd, max(0.0, float(v @ a["dir"])))
+            a["p"] = a["p"] + a["dir"] * v_cmd * dt
             self.ref.p, self.ref.v = a["p"].copy(), a["dir"] * v_cmd
-            self.ref.a = a["dir"] * APPROACH_ACCEL if a["v"] < a["speed"] else np.zeros(3)
+            self.ref.a = (a["dir"] * APPROACH_ACCEL if a["v"] < a["speed"] and not leashed
+                          else np.zeros(3))
             self.ref.landing = True
             if switches:
                 self._phase = "touchdown"

@@ -64,4 +64,20 @@ def test_reference_stays_on_its_leash_and_the_trim_does_not_wind_up(speed):
     assert 0.0 <= trim <= m.APPROACH_TRIM_GAIN * speed * t_half
     assert fly(mo, gate, 3.0, follow=False) <= leash + speed * DT
     assert mo._approach["trim"] == trim
-    assert np.linalg.norm(mo.ref.v) == pytest.approx(speed + trim)   # the velocity reference is kept
+    # on the leash the reference waits, and its velocity says so
+    assert np.linalg.norm(mo.ref.v) == 0.0 and np.linalg.norm(mo.ref.a) == 0.0
+
+
+def test_on_the_leash_the_reference_moves_with_the_vehicle():
+    """A vehicle that descends at half the requested speed: the reference keeps its lead and
+    moves at the vehicle's speed (so a controller that integrates v_ref stays with it)."""
+    speed = 4.0
+    mo, gate = approach(speed)
+    a_dir = mo._approach["dir"]
+    p, v = gate.copy(), a_dir * 0.5 * speed
+    leash = m.APPROACH_LEAD_M + m.APPROACH_LEAD_S * speed
+    for k in range(int(4.0 / DT)):
+        ref = mo.update((k + 1) * DT, p, v, 0)
+        p = p + v * DT
+    assert float((ref.p - p) @ a_dir) == pytest.approx(leash, abs=2 * speed * DT)
+    assert ref.v == pytest.approx(v)
