@@ -38,6 +38,17 @@ tests were written:
   CoM offset (up to 0.12 m): the attitude torque that holds it, with the forward idle F_IDLE on
   the light rotors (which windmill to ~0.85 N in a 4 m/s descent), keeps the collective near
   m g; `baseline` reverses a rotor in flight instead.
+  With the approach reference on a leash (modes.py; before it, the reference of such a flight
+  ran up to 16 m ahead and the inner loop's z row reached -3600 m/s²), a sweep at 40° and 45°,
+  5 and 6 m/s, seeds 1-6 (`gcs campaign`, 48 flights): `baseline` tips over in 10 (40°: 5 m/s
+  seed 3, 6 m/s seeds 2-3; 45°: 5 m/s seeds 2-3, 6 m/s seeds 1-4 and 6), always within 0.2 m/s
+  of the requested speed; `proposed` lands in 7 of those, but each time hitting at 4.1-4.2 m/s
+  (seeds 2, 3) or 0.2 m/s (seed 6); where it reaches the speed (seeds 1, 4: 4.9-5.9 m/s)
+  `baseline` lands too (40°, and 45°/5 m/s) or both tip over (45°, 6 m/s). With the CoM
+  offsets of seeds 5 and 6 it descends at 0.2-1.8 m/s only (45°/6 m/s seed 5: no touchdown
+  within the flight limit).
+  F_IDLE = 0 (45°, seeds 1-6) moves the speeds but not the picture; F_IDLE = -3.3 (full
+  reverse in flight) reaches 5.75 m/s at 40°/6 m/s seed 2 and tips over like `baseline`.
 """
 from __future__ import annotations
 
