@@ -95,9 +95,14 @@ def test_penetration_in_the_band_projects_onto_the_shrunk_diamond(s_raw, ang, fr
 
 
 @settings(max_examples=300, deadline=None)
-@given(coord, coord)
-def test_penetration_is_zero_on_and_inside_the_inner_band_edge(x, y):
-    assume(abs(x) + abs(y) - L <= -EPS)
+@given(st.floats(0.0, 1.0), st.floats(0.0, 2 * math.pi), st.floats(0.0, 1.0))
+def test_penetration_is_zero_on_and_inside_the_inner_band_edge(depth, ang, frac):
+    # a point on the diamond |x| + |y| = r, r from 0 to the inner band edge L - EPS (inclusive),
+    # anywhere along it in any quadrant (generated there, not filtered: most of [-1, 1]² is out)
+    r = depth * (L - EPS)
+    a = frac * r
+    x, y = math.copysign(a, math.cos(ang)), math.copysign(r - a, math.sin(ang))
+    assume(abs(x) + abs(y) - L <= -EPS)     # only the edge itself, where rounding goes either way
     assert zmp_penetration(x, y, L, EPS) == (0.0, 0.0)
     assert zmp_penetration_rate(x, y, 1.0, -2.0, L, EPS) == (0.0, 0.0, 0.0, 0.0)
 
