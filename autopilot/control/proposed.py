@@ -11,9 +11,9 @@ One cycle of `ZmpMracCascade.step` (the order of Fig. 2 and 3):
 4. `Mrac` (Eq. 10-19) -> u_nn3 and τ_mrac;
 5. U = [clip(u1_out + m̂ u_nn3), τ_mrac + τ_zmp] (Eq. 15-16, u1 within `OuterLoop.thrust_bounds`,
    τ_z within TAU_Z_MAX and pre-filtered for the rotor inertia, YAW_JR_COMP) -> one of two
-   `Allocator`s (§2.3.4; airborne: roll/pitch first and a forward idle F_IDLE, on the final
-   approach F_IDLE_LAND = f_min; contact: the collective first, f_min) with the hinged rotors
-   held (Alg. 1 line 40).
+   `Allocator`s (§2.3.4; airborne: roll/pitch first and a forward idle F_IDLE, F_IDLE_LAND on
+   the final approach; contact: the collective first, f_min) with the hinged rotors held
+   (Alg. 1 line 40).
 
 In contact the previous cycle's K_nn_eff scales Eq. 8 (the outer loop runs before the inner one;
 airborne it is Z_B, KNN_OUT_FLIGHT), and the previous cycle's rotor thrusts are "the commanded
@@ -103,15 +103,18 @@ DEFAULTS: dict[str, float] = {
     # with a 0.1 m offset, seen at 0.1 N). 0.2 N (Ω ≈ 100 rad/s) needs u1 >= 4.8 N at
     # c = 0.1 m, 2.9 N at 0.05 m (the perturbation's typical offsets are a few cm).
     "F_IDLE": 0.2,
-    # The lower bound during the landing's final approach (ref.landing, before contact) [N]:
-    # f_min, Eq. 2's reverse branch. In a fast descent the light rotor of a CoM-offset draw
-    # windmills far above a forward idle (0.86 N for 0.2 N commanded at 4 m/s), the roll torque
-    # that offset needs is then bought with collective, and the actual thrust stays near m g:
-    # with F_IDLE here `proposed` could not descend faster than 4.1-4.2 m/s in seeds 2-3 and
-    # 0.2-1.8 m/s in seeds 5-6 (40-45°, 5-6 m/s requested). With reverse allowed on the
-    # approach it met the requested speed in all 24 flights of that sweep (4.9-6.3 m/s), with no
-    # loss of control; reverse in the climb and transit still crashed (same sweep, F_IDLE = f_min).
-    "F_IDLE_LAND": -3.3,
+    # The lower bound during the landing's final approach (ref.landing, before contact) [N].
+    # f_min (Eq. 2's reverse branch, the paper's bidirectional allocation) lets a CoM-offset draw
+    # descend fast: there the light rotor windmills far above a forward idle (0.86 N for 0.2 N
+    # commanded at 4 m/s), the roll torque the offset needs is bought with collective and the
+    # actual thrust stays near m g. With this at F_IDLE, `proposed` hit at 4.1-4.2 m/s in seeds
+    # 2-3 and 0.2-1.8 m/s in seeds 5-6 (vertical, 40-45°, 5-6 m/s requested); with f_min it met
+    # the request in all 24 flights of that sweep. But in a normal approach, where the attitude
+    # manoeuvres during the descent, the rotors then cross zero thrust repeatedly, the ESC's
+    # reversal dead time makes the attitude loop limit-cycle, and it landed 2 of 12 flights
+    # (20° and 40°, 2 and 4 m/s, seeds 1-3) against 7 of 12 with F_IDLE. So the default is
+    # F_IDLE; set f_min for fast vertical descents (the steep test does).
+    "F_IDLE_LAND": 0.2,
     # Eq. 8's multiplier while airborne (0: the nominal Z_B, 1: the dynamic K_nn_eff of Eq. 12
     # everywhere). Eq. 12 raises K_nn_eff with the inner loop's error ‖ē‖ up to K_safe; feeding
     # that into the outer loop's gain (Eq. 8) makes an attitude error stiffen the position loop,

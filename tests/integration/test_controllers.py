@@ -21,19 +21,21 @@ tests were written:
   in `no_nn`).
 * m̂ after take-off against the drawn mass: -1.2 % (`proposed`), -1.6 % (`no_nn`).
 * steep incline (vertical approach, high friction; `gcs campaign` sweeps of 40° and 45°,
-  5 and 6 m/s, seeds 1-6, 24 flights per controller, impact speeds as measured): at 40°, 5 m/s,
-  seed 3 `baseline` hits at 5.2 m/s, its unconditional reverse thrust slams the vehicle onto
-  the slope and the swing carries on over the downhill legs (tilt > 120°, short of the
-  platform's edge: the paper's failure mode), while `proposed` hits at 5.0 m/s and lands. That
-  is the case kept here. Over the whole sweep the claim is not general: `baseline` lands
-  14/24, `proposed` 12/24; `proposed` lands where `baseline` fails in that one case, `baseline`
-  lands where `proposed` fails in three (40°/6 m/s seeds 5 and 6, 45°/6 m/s seed 5), both fail
-  in eight (at 45°/6 m/s mostly slides over the 3 m platform's edge).
-  Before reverse thrust was allowed on the final approach (F_IDLE_LAND, proposed.py) the
-  forward idle limited `proposed`'s descent with the larger CoM offsets to 4.1-4.2 m/s
-  (seeds 2-3) and 0.2-1.8 m/s (seeds 5-6), and no equal-speed case existed; before the
-  approach reference was leashed (modes.py) its reference ran up to 16 m ahead and the inner
-  loop's z row reached -3600 m/s².
+  5 and 6 m/s, seeds 1-6, 24 flights per controller, impact speeds as measured). With its
+  defaults `proposed` cannot descend fast with the larger CoM offsets of the plant's draws
+  (4.1-4.2 m/s in seeds 2-3, 0.2-1.8 m/s in seeds 5-6: the forward idle F_IDLE, see
+  proposed.py), so no equal-speed case exists. With reverse thrust allowed on the final
+  approach (F_IDLE_LAND = f_min, the paper's bidirectional allocation; not the default
+  because it limit-cycles in manoeuvring normal approaches) it hits within 0.2 m/s of the
+  request in all 24, and at 40°, 5 m/s, seed 3 `baseline` hits at 5.2 m/s, its unconditional
+  reverse thrust slams the vehicle onto the slope and it rotates over its downhill legs
+  (tilt > 120°, just short of the platform's edge: the paper's failure mode), while
+  `proposed` hits at 5.0 m/s and lands. That is the case kept here. Over the sweep the claim
+  is not general: `baseline` lands 14/24, `proposed` (F_IDLE_LAND = f_min) 12/24; `proposed`
+  lands where `baseline` fails in that one case, `baseline` where `proposed` fails in three
+  (40°/6 m/s seeds 5 and 6, 45°/6 m/s seed 5), both fail in eight (at 45°/6 m/s mostly
+  slides over the 3 m platform's edge). Before the approach reference was leashed (modes.py)
+  its reference ran up to 16 m ahead and the inner loop's z row reached -3600 m/s².
 """
 from __future__ import annotations
 
@@ -55,8 +57,10 @@ HOLD_S = 6.0
 SETTLED_S = 4.0              # the last seconds of the hold that count as settled
 COM_OFFSET = [0.1, 0.0, -0.03]
 
-# the steep case: `baseline` tips over, `proposed` lands (see the module docstring)
+# the steep case: `baseline` tips over, `proposed` lands (see the module docstring); `proposed`
+# with reverse thrust allowed on its final approach (the paper's bidirectional allocation)
 STEEP = {"incline_deg": 40.0, "impact_speed": 5.0, "seed": 3}
+STEEP_PARAMS = {"proposed": {"F_IDLE_LAND": -3.3}, "baseline": {}}
 
 
 def scenario(variant: str, **sections) -> dict:
@@ -133,7 +137,8 @@ def hover(tmp_path_factory):
 
 def steep_scenario(variant: str, case: dict) -> dict:
     return scenario(variant, world={"incline_deg": case["incline_deg"]},
-                    mission={"impact_speed": case["impact_speed"]}, seed=case["seed"])
+                    mission={"impact_speed": case["impact_speed"]}, seed=case["seed"],
+                    controller={"variant": variant, "params": STEEP_PARAMS[variant]})
 
 
 def impact_speed(r) -> float:
