@@ -31,8 +31,8 @@ APPROACH_TRIM_GAIN = 3.0    # [1/s] integral gain of the approach-speed trim
 # the vehicle along the line. Without it a vehicle that could not follow (its descent limited by
 # the thrust floor, the rotor inflow and a large CoM offset) was left behind by 5-16 m, the trim
 # wound up to +50 % and the inner loop's z row asked for thousands of m/s² (seen: `proposed`,
-# 40°, 5-6 m/s, seed 2). Tracking controllers lag by
-# ~0.5-1.0 m at 5 m/s (baseline, same case), inside half the leash (where the trim may grow).
+# 40°, 5-6 m/s, seed 2). Tracking controllers lag by ~0.5-1.0 m at 5 m/s (baseline, same case),
+# inside half the leash (where the trim may grow).
 APPROACH_LEAD_M = 0.5
 APPROACH_LEAD_S = 0.3
 ACCEPT_RADIUS = 0.15        # [m]
@@ -204,7 +204,8 @@ class Modes:
             a["v"] = min(a["speed"], a["v"] + APPROACH_ACCEL * dt)
             lead = float((a["p"] - p) @ a["dir"])
             leash = APPROACH_LEAD_M + APPROACH_LEAD_S * a["speed"]
-            err = a["speed"] - float(v @ a["dir"])
+            v_along = float(v @ a["dir"])                   # the vehicle's speed along the line
+            err = a["speed"] - v_along
             if a["v"] >= a["speed"] and (lead < 0.5 * leash or err < 0.0):
                 # speed trim: an integral on the measured speed along the line, so the impact
                 # speed is the requested one whatever the controller's tracking lag (descent
@@ -219,7 +220,7 @@ class Modes:
                 # on the leash the reference moves no faster than the vehicle does along the
                 # line, and says so in its velocity (a controller's reference shaper that
                 # integrates v_ref would otherwise run away from the held position)
-                v_cmd = min(v_cmd, max(0.0, float(v @ a["dir"])))
+                v_cmd = min(v_cmd, max(0.0, v_along))
             a["p"] = a["p"] + a["dir"] * v_cmd * dt
             self.ref.p, self.ref.v = a["p"].copy(), a["dir"] * v_cmd
             self.ref.a = (a["dir"] * APPROACH_ACCEL if a["v"] < a["speed"] and not leashed
