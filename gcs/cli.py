@@ -27,7 +27,7 @@ def scenario_from_args(a) -> dict:
     if a.controller is not None:
         over["controller"]["variant"] = a.controller
     if a.param:
-        params = dict(base["controller"]["params"])
+        params = {}                       # merged onto the scenario's own parameters
         for kv in a.param:
             k, _, v = kv.partition("=")
             try:

@@ -123,8 +123,20 @@ def _check(where: str, key: str, value: Any, spec: Any, default: Any = 0) -> Any
     raise ScenarioError(f"{where}: key '{key}' must be a {spec.__name__}, not {value!r}")
 
 
+def _merge_tables(base: dict, over: dict) -> dict:
+    """`over` merged key by key onto a copy of `base`, nested tables recursively."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = (_merge_tables(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict)
+                  else copy.deepcopy(v))
+    return out
+
+
 def merge(base: dict, overrides: dict, where: str = "scenario") -> dict:
-    """Validated deep merge of `overrides` onto `base`."""
+    """Validated deep merge of `overrides` onto `base`. Tables (controller.params,
+    plant.params.<effect>, ...) merge key by key, so that a campaign axis
+    "controller.params.X" or a `--param` flag adds to the scenario's own parameters instead of
+    replacing them."""
     out = copy.deepcopy(base)
     for k, v in overrides.items():
         if k in TOP:
@@ -136,7 +148,10 @@ def merge(base: dict, overrides: dict, where: str = "scenario") -> dict:
                 if kk not in SCHEMA[k]:
                     raise ScenarioError(f"{where}: unknown key '{k}.{kk}'; expected one of"
                                         f" {', '.join(SCHEMA[k])}")
-                out[k][kk] = _check(where, f"{k}.{kk}", vv, *SCHEMA[k][kk])
+                vv = _check(where, f"{k}.{kk}", vv, *SCHEMA[k][kk])
+                if isinstance(vv, dict) and isinstance(out[k][kk], dict):
+                    vv = _merge_tables(out[k][kk], vv)     # tables add to the base's
+                out[k][kk] = vv
         elif k == "campaign":
             out[k] = copy.deepcopy(v)     # expanded by the campaign runner
         else:

@@ -35,3 +35,26 @@ def test_load_reports_file_and_toml_errors(tmp_path):
     f.write_text('seed = 7\n[world]\nincline_deg = 30\nfriction = "low"\n')
     s = load(f)
     assert s["seed"] == 7 and s["world"]["friction"] == "low"
+
+
+def test_tables_merge_key_by_key():
+    """A table (controller.params, plant.params.<effect>) given again adds to the base's keys
+    instead of replacing the table; a key given again wins."""
+    base = merge(defaults(), {"controller": {"params": {"TD_ATT_R": 50.0, "PHI_MAX": 1.0}},
+                              "plant": {"params": {"esc": {"eta_brake": 0.5}}}})
+    s = merge(base, {"controller": {"params": {"PHI_MAX": 0.6}},
+                     "plant": {"params": {"esc": {"cutoff_hz": 50.0}, "imu": {"seed": 1}}}})
+    assert s["controller"]["params"] == {"TD_ATT_R": 50.0, "PHI_MAX": 0.6}
+    assert s["plant"]["params"] == {"esc": {"eta_brake": 0.5, "cutoff_hz": 50.0}, "imu": {"seed": 1}}
+    assert base["controller"]["params"] == {"TD_ATT_R": 50.0, "PHI_MAX": 1.0}   # not mutated
+
+
+def test_campaign_axis_on_a_parameter_keeps_the_scenarios_parameters():
+    from gcs.campaign import expand
+    sc = merge(defaults(), {"controller": {"variant": "proposed", "params": {"TD_ATT_R": 50.0}},
+                            "campaign": {"controller.params.PHI_MAX": [0.6, 0.8]}})
+    flights = expand(sc)
+    assert [p for p, _ in flights] == [{"controller.params.PHI_MAX": 0.6},
+                                       {"controller.params.PHI_MAX": 0.8}]
+    assert [s["controller"]["params"] for _, s in flights] == [
+        {"TD_ATT_R": 50.0, "PHI_MAX": 0.6}, {"TD_ATT_R": 50.0, "PHI_MAX": 0.8}]
