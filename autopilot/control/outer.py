@@ -41,10 +41,17 @@ K_nn is the caller's: `proposed` passes Z_B airborne and Eq. 12's K_nn_eff in co
   contact the LPF is bypassed (LPF_CONTACT = 0): Algorithm 1's override is a switched command
   ("to ensure undamped responsiveness", §2.3.2), and an 8 Hz Butterworth delays it by its
   ~28 ms group delay, a large part of a touchdown.
-* The attitude TD's (r, h) are not given: r = 200 rad/s² (about the vehicle's roll authority,
-  l (f_max - f_min)/I_xx ≈ 250 rad/s²) and h = 5 ms (linear zone: critically damped at
-  200 rad/s, 2° of phase at the outer crossover). η̈_ref is the TD's own fhan output
-  ((x2_k - x2_{k-1})/dt, exact for Han's update).
+* The attitude TD's (r, h) are not given: r = 50 rad/s², a fifth of the vehicle's roll
+  authority (l (f_max - f_min)/I_xx ≈ 250 rad/s²), and h = 5 ms (linear zone: critically damped
+  at 200 rad/s, 2° of phase at the outer crossover). The reference must leave the inner loop's
+  robust gain (K_z (‖Ẑ‖_F + Z_B) ≈ 80 1/s on r̄_c, Eq. 11-13) room for the disturbances: with
+  r = 200 (the first choice, about the authority) the step of the approach's acceleration
+  (5 m/s² along a 40° line) swung θ_ref by 20° in 80 ms, the torque demand (-8 N m) was 4x what
+  the rotors give, the slew-limited rotors (A24) made the saturated loop limit-cycle and
+  `proposed` crashed in the air in 2 of 3 normal approaches at 40°, 2 m/s (seeds 1-3), and at
+  20° hit at 1.4-2.4 m/s; with r = 50 all six land within 0.1 m/s of the requested speed, and
+  the vertical 5 x 5 grid's cells stay within a few J (its totals within 0.03 %). η̈_ref is the TD's own fhan output ((x2_k - x2_{k-1})/dt, exact
+  for Han's update).
 * Contact phase (Eq. 7 and the kinematic truncation of §2.3.2): e_p = [0, 0, e_pz], e_v =
   [0, 0, e_vz] with p_ref = p, v_ref,xy = 0, a_ref = 0 (the truncation is of the horizontal
   references); e_pz is Algorithm 1 line 46's override and e_vz = v_ref,z - v_z with the
@@ -110,7 +117,7 @@ DEFAULTS: dict[str, float] = {
     "A_MAX_UP": 18.0,          # a_max^+ [m/s²] (Table 1)
     "A_MAX_DN": -17.7,         # a_max^- [m/s²] (Table 1)
     "PHI_MAX": math.pi / 3.0,  # φ_max: tilt cone [rad] (Table 1)
-    "TD_ATT_R": 200.0,         # ours: attitude TD acceleration bound [rad/s²]
+    "TD_ATT_R": 50.0,          # ours: attitude TD acceleration bound [rad/s²] (see the docstring)
     "TD_ATT_H": 0.005,         # ours: attitude TD filter factor [s]
     "G_EST": GRAVITY,          # ĝ_est [m/s²]
     "ALPHA_PD": 1.7875,        # α_pd: contact gain expansion (Alg. 1 line 4, Remark 1)

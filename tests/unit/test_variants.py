@@ -102,9 +102,11 @@ def fly(name, p0, ref, seconds):
 
 @pytest.mark.parametrize("name", VARIANTS)
 def test_hover_converges_from_half_a_metre(name):
-    """0.5 m off on every axis and 0.3 rad off in yaw; 8 s later within 2 cm and 0.01 rad."""
+    """0.5 m off on every axis and 0.3 rad off in yaw; 10 s later within 2 cm, 2 cm/s and
+    0.01 rad (the cascades' attitude TD, TD_ATT_R = 50 rad/s², takes ~1 s longer than with
+    200: 2.2 cm/s left after 8 s)."""
     ref = Reference(p=np.array([0.0, 0.0, 1.0]), yaw=0.3)
-    body, out, cost, finite = fly(name, (0.5, -0.5, 1.5), ref, 8.0)
+    body, out, cost, finite = fly(name, (0.5, -0.5, 1.5), ref, 10.0)
     assert finite, "NaN or inf in thrust or telemetry"
     assert np.linalg.norm(body.p - ref.p) < 0.02
     assert np.linalg.norm(body.v) < 0.02
