@@ -271,12 +271,15 @@ class Allocator:
 
     # -- public ------------------------------------------------------------------------------
     def allocate(self, U, spin_sign, fixed: np.ndarray | None = None,
-                 f_low: float | None = None) -> Allocation:
+                 f_low=None, f_high=None) -> Allocation:
         """F from U = [u1, τx, τy, τz] (Eq. 15-16), s = sgn(Ω_rotor) (None: all forward) and an
         optional `fixed` (4,) of held thrusts, NaN for free rotors (snap-phase bypass, §2.3.4).
         `f_low` replaces f_min as the lower bound of the free rotors (e.g. a forward idle thrust
-        in flight); None keeps the bidirectional range [f_min, f_max]."""
-        F, used_qp, sat, s, method, lo, hi, Uv = self._allocate(U, spin_sign, fixed, f_low)
+        in flight); None keeps the bidirectional range [f_min, f_max]. With `f_high` too, both
+        are per-rotor sequences (e.g. a rotor confined to one spin direction, its s the sign
+        of its range)."""
+        F, used_qp, sat, s, method, lo, hi, Uv = self._allocate(U, spin_sign, fixed, f_low,
+                                                                f_high)
         if Uv is None:
             return Allocation(np.array(F), False, False, np.zeros(4), tuple(s), "inverse")
         B = self._pattern(s)[0]
@@ -285,13 +288,20 @@ class Allocator:
         return Allocation(np.array(F), used_qp, sat, np.array(res), tuple(s), method,
                           np.array([lo, hi]))
 
-    def allocate_lists(self, U, spin_sign, fixed=None, f_low: float | None = None
+    def allocate_lists(self, U, spin_sign, fixed=None, f_low=None, f_high=None
                        ) -> tuple[list[float], bool, bool]:
-        """`allocate` for the 1 kHz path: (F as a list, used_qp, saturated), nothing else built."""
-        F, used_qp, sat, _, _, _, _, _ = self._allocate(U, spin_sign, fixed, f_low)
+        """`allocate` for the 1 kHz path: (F as a list, used_qp, saturated), nothing else built.
+        `f_low` (and `f_high`) may also be per-rotor sequences of four bounds, each within
+        [f_min, f_max]."""
+        F, used_qp, sat, _, _, _, _, _ = self._allocate(U, spin_sign, fixed, f_low, f_high)
         return F, used_qp, sat
 
-    def _allocate(self, U, spin_sign, fixed, f_low):
+    def inverse(self, U, spin_sign=None) -> list[float]:
+        """The analytic stage alone, unbounded: F = β_act⁻¹(s) U with the self-consistent s."""
+        s = [1, 1, 1, 1] if spin_sign is None else [1 if v >= 0 else -1 for v in spin_sign]
+        return self._inverse(float(U[0]), float(U[1]), float(U[2]), float(U[3]), s)[0]
+
+    def _allocate(self, U, spin_sign, fixed, f_low, f_high=None):
         """The allocation; returns (F, used_qp, saturated, s, method, lo, hi, U), U None when the
         analytic inverse was within the limits."""
         T, tx, ty, tz = float(U[0]), float(U[1]), float(U[2]), float(U[3])
@@ -303,11 +313,15 @@ class Allocator:
             s = [1 if spin_sign[0] >= 0 else -1, 1 if spin_sign[1] >= 0 else -1,
                  1 if spin_sign[2] >= 0 else -1, 1 if spin_sign[3] >= 0 else -1]
         f_min, f_max = self.f_min, self.f_max
-        if f_low is not None:
-            f_min = min(max(float(f_low), self.f_min), f_max)
+        if f_high is not None:                              # per-rotor bounds
+            lo = [min(max(float(v), f_min), f_max) for v in f_low]
+            hi = [min(max(float(v), lo[i]), f_max) for i, v in enumerate(f_high)]
+        else:
+            if f_low is not None:
+                f_min = min(max(float(f_low), self.f_min), f_max)
+            lo = [f_min, f_min, f_min, f_min]
+            hi = [f_max, f_max, f_max, f_max]
         free = [True, True, True, True]
-        lo = [f_min, f_min, f_min, f_min]
-        hi = [f_max, f_max, f_max, f_max]
         if fixed is not None:
             for i in range(4):
                 v = float(fixed[i])
@@ -315,7 +329,7 @@ class Allocator:
                     free[i], lo[i], hi[i] = False, v, v      # held: removed from the solve
                     if self.consistent:
                         s[i] = 1 if v >= 0.0 else -1
-        if fixed is None or all(free):
+        if (fixed is None or all(free)) and f_high is None:
             F, s = self._inverse(T, tx, ty, tz, s)
             F0, F1, F2, F3 = F
             a, b = f_min - _BOUND_TOL, f_max + _BOUND_TOL

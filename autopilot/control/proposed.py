@@ -11,8 +11,8 @@ One cycle of `ZmpMracCascade.step` (the order of Fig. 2 and 3):
 4. `Mrac` (Eq. 10-19) -> u_nn3 and τ_mrac;
 5. U = [clip(u1_out + m̂ u_nn3), τ_mrac + τ_zmp] (Eq. 15-16, u1 within `OuterLoop.thrust_bounds`,
    τ_z within TAU_Z_MAX and pre-filtered for the rotor inertia, YAW_JR_COMP) -> one of two
-   `Allocator`s (§2.3.4; airborne: roll/pitch first and a forward idle F_IDLE, F_IDLE_LAND on
-   the final approach; contact: the collective first, f_min) with the hinged rotors held
+   `Allocator`s (§2.3.4; airborne: roll/pitch first and a forward idle F_IDLE, on the final
+   approach F_IDLE_LAND = f_min; contact: the collective first, f_min) with the hinged rotors held
    (Alg. 1 line 40).
 
 In contact the previous cycle's K_nn_eff scales Eq. 8 (the outer loop runs before the inner one;
@@ -103,18 +103,36 @@ DEFAULTS: dict[str, float] = {
     # with a 0.1 m offset, seen at 0.1 N). 0.2 N (Ω ≈ 100 rad/s) needs u1 >= 4.8 N at
     # c = 0.1 m, 2.9 N at 0.05 m (the perturbation's typical offsets are a few cm).
     "F_IDLE": 0.2,
-    # The lower bound during the landing's final approach (ref.landing, before contact) [N].
-    # f_min (Eq. 2's reverse branch, the paper's bidirectional allocation) lets a CoM-offset draw
-    # descend fast: there the light rotor windmills far above a forward idle (0.86 N for 0.2 N
-    # commanded at 4 m/s), the roll torque the offset needs is bought with collective and the
-    # actual thrust stays near m g. With this at F_IDLE, `proposed` hit at 4.1-4.2 m/s in seeds
-    # 2-3 and 0.2-1.8 m/s in seeds 5-6 (vertical, 40-45°, 5-6 m/s requested); with f_min it met
-    # the request in all 24 flights of that sweep. But in a normal approach, where the attitude
-    # manoeuvres during the descent, the rotors then cross zero thrust repeatedly, the ESC's
-    # reversal dead time makes the attitude loop limit-cycle, and it landed 2 of 12 flights
-    # (20° and 40°, 2 and 4 m/s, seeds 1-3) against 7 of 12 with F_IDLE. So the default is
-    # F_IDLE; set f_min for fast vertical descents (the steep test does).
-    "F_IDLE_LAND": 0.2,
+    # The lower bound during the landing's final approach (ref.landing, before contact) [N]:
+    # f_min, Eq. 2's reverse branch (the paper's bidirectional allocation). A forward idle there
+    # leaves the perturbation's CoM offsets (|c| ≈ 0.1 m, Table 1) unable to descend fast: pitch
+    # and yaw balance put the light rotor at u1 (1/4 - c/(2l)) (see F_IDLE), in the descent that
+    # rotor windmills far above its command (0.86 N for 0.2 N at 4 m/s), and the allocation buys
+    # the offset's torque with collective, so the smallest thrust it can give is near or above
+    # m g. Measured with F_IDLE here (vertical approach, 40° and 45°, 5 and 6 m/s, seeds 1-6,
+    # 24 flights): 9 of 18 impacts within 0.3 m/s of the request (seeds 2-3: 1.8-1.9 m/s short),
+    # and 6 flights never touched down: the vehicle climbed away, u1 at the floor (3.9 N) but
+    # the rotors at [8.3, 8.3, 0.2, 0.2] N, to 30 m in 40 s (seed 6). With f_min: no climb-away,
+    # 18 of 24 within 0.3 m/s, 16 landed (F_IDLE: 15). In normal approaches (20° and 40°, 2 and
+    # 4 m/s, seeds 1-3) f_min lands 8 of 12, F_IDLE 9 of 12: there the rotors cross zero while
+    # the attitude manoeuvres, and the inner loop's robust gain with the ESC's reversal dead
+    # time can limit-cycle (20°/4 m/s seeds 2-3: full-range bang-bang, crash). With the
+    # earlier attitude TD bound (TD_ATT_R = 200) that was 2 of 12 against 7 of 12, and the
+    # default was F_IDLE. F_REV_HYST (below) removes most of those limit cycles, at a price.
+    "F_IDLE_LAND": -3.3,
+    # Spin-direction hysteresis on the final approach [N] (ours; 0 = off, the default). With
+    # F_IDLE_LAND below zero each rotor then keeps one direction -- forward within
+    # [F_IDLE, f_max], reverse within [F_IDLE_LAND, -F_IDLE] -- and changes only when the
+    # unbounded allocation (β_act⁻¹ U) wants it more than this far beyond zero, so that a rotor
+    # wanted near zero does not pay the ESC's reversal dead time on every crossing. Measured
+    # (TD_ATT_R = 50, F_IDLE_LAND = f_min): normal approaches (20° and 40°, 2 and 4 m/s,
+    # seeds 1-3) landed 11 of 12, all within 0.3 m/s of the request, with 2.5 N (1.0: 9,
+    # 1.5: 10, off: 8). But in vertical steep descents (40° and 45°, 5 and 6 m/s, seeds 1-6) the
+    # light rotor of a CoM-offset draw wants a steady -1 to -2 N, stays forward and the vehicle
+    # hits short (seeds 2-3: 4.1-4.2 m/s): 19 of 24 landed but 13 of 24 within 0.3 m/s (1.0:
+    # 14 and 15, 1.5: 15 and 14; off: 16 and 18), and the steep regression case hits at
+    # 4.2 m/s. So it is off by default; 2.5 suits campaigns of normal approaches.
+    "F_REV_HYST": 0.0,
     # Eq. 8's multiplier while airborne (0: the nominal Z_B, 1: the dynamic K_nn_eff of Eq. 12
     # everywhere). Eq. 12 raises K_nn_eff with the inner loop's error ‖ē‖ up to K_safe; feeding
     # that into the outer loop's gain (Eq. 8) makes an attitude error stiffen the position loop,
@@ -216,6 +234,7 @@ class ZmpMracCascade:
         self._knn_nominal_airborne = p["KNN_OUT_FLIGHT"] < 0.5
         self._z_b, self._tau_z_max, self._f_idle = p["Z_B"], p["TAU_Z_MAX"], p["F_IDLE"]
         self._f_idle_land = p["F_IDLE_LAND"]
+        self._f_rev_hyst = p["F_REV_HYST"]
         self._yaw_jr_comp = p["YAW_JR_COMP"] > 0.5
         self._jr, self._two_k_tau, self._four_k_b = af.j_prop + af.j_motor, 2.0 * af.k_tau, 4.0 * af.k_b
         self._tz_gain_key = None                  # (m̂, dt) of the cached yaw pre-filter gain
@@ -230,6 +249,7 @@ class ZmpMracCascade:
         self._u1_prev = 0.0
         self._tau_prev = (0.0, 0.0, 0.0)
         self._sign = [1, 1, 1, 1]
+        self._dir = [1, 1, 1, 1]                  # spin directions of the hysteresis (F_REV_HYST)
         self._sat_prev = False
         self._tz_f = 0.0
         self._F = np.zeros(4)
@@ -319,10 +339,25 @@ class ZmpMracCascade:
             self._tz_f += self._tz_gain * (tz - self._tz_f)
             tz = self._tz_f
         allocator = self.allocator_c if contact else self.allocator
-        F, used_qp, saturated = allocator.allocate_lists((u1, tx, ty, tz), self._sign, fixed,
-                                                         None if contact else
-                                                         (self._f_idle_land if ref.landing
-                                                          else self._f_idle))
+        U = (u1, tx, ty, tz)
+        hyst = self._f_rev_hyst
+        if contact or not ref.landing or hyst <= 0.0 or self._f_idle_land >= 0.0:
+            self._dir = [1, 1, 1, 1]
+            F, used_qp, saturated = allocator.allocate_lists(
+                U, self._sign, fixed,
+                None if contact else (self._f_idle_land if ref.landing else self._f_idle))
+        else:                                               # F_REV_HYST, see DEFAULTS
+            d = self._dir
+            want = allocator.inverse(U, d)
+            for i in range(4):
+                if d[i] > 0 and want[i] < -hyst:
+                    d[i] = -1
+                elif d[i] < 0 and want[i] > hyst:
+                    d[i] = 1
+            fi, fr, fmax = self._f_idle, self._f_idle_land, allocator.f_max
+            F, used_qp, saturated = allocator.allocate_lists(
+                U, d, fixed, [fi if di > 0 else fr for di in d],
+                [fmax if di > 0 else -fi for di in d])
         self._sat_prev = saturated
         f1, f2, f3, f4 = F
         l = self.af.arm

@@ -6,8 +6,8 @@ tests (~2 min). Lockstep flights are deterministic for a seed; the figures measu
 tests were written:
 
 * hover above the platform with a 0.1 m CoM offset ([plant] com_offset = [0.1, 0, -0.03],
-  seed 3, 6 s hold): RMS of truth p - control p_ref over the last 4 s of the hold 52.2 mm
-  (`proposed`) vs 59.2 mm (`no_nn`), ratio 0.88. Both are a steady x offset: the attitude loop
+  seed 3, 6 s hold): RMS of truth p - control p_ref over the last 4 s of the hold 52.6 mm
+  (`proposed`) vs 59.3 mm (`no_nn`), ratio 0.89. Both are a steady x offset: the attitude loop
   has no integral, so the offset's ~1 N m is held by a ~4° attitude error whose thrust tilt the
   position loop holds with ~5 cm. The network does not learn it, and no learning rate makes it:
   Eq. 17's forcing is weighted by M̂_x (Î ≈ 0.01 kg m² on the attitude rows) and its leakage
@@ -15,27 +15,26 @@ tests were written:
   and its output ‖Ŵᵀ Φ‖ ≲ ΣΦ² Î / κ with κ = ĉ1/Z_B ≈ (γ/σ_c1) ‖r̄_c‖ / Z_B stays a few rad/s²
   against the ~90 rad/s² the offset needs. Measured: GAMMA_W_SCALE ×10⁴, ×10⁵, ×10⁶ give
   51.9, 52.2, 50.3 mm (‖Ŵ‖_F 4.0, 7.1, 8.3); only a smaller κ helps (SIGMA_C1 = 300 with
-  ×10⁴: 40.4 mm, but that flight crashed on landing). The 12 % that `proposed` gains comes from
+  ×10⁴: 40.4 mm, but that flight crashed on landing). The 11 % that `proposed` gains comes from
   the attitude gain K_nn_eff K_d,in + K_z (‖Ẑ‖_F + Z_B), ~13 % higher with the network: the V̂ in
   Eq. 11's ‖Ẑ‖_F and Eq. 12's expansion (K_nn_eff ≈ 33 under the persistent error vs Z_B = 16.4
   in `no_nn`).
 * m̂ after take-off against the drawn mass: -1.2 % (`proposed`), -1.6 % (`no_nn`).
 * steep incline (vertical approach, high friction; `gcs campaign` sweeps of 40° and 45°,
-  5 and 6 m/s, seeds 1-6, 24 flights per controller, impact speeds as measured). With its
-  defaults `proposed` cannot descend fast with the larger CoM offsets of the plant's draws
-  (4.1-4.2 m/s in seeds 2-3, 0.2-1.8 m/s in seeds 5-6: the forward idle F_IDLE, see
-  proposed.py), so no equal-speed case exists. With reverse thrust allowed on the final
-  approach (F_IDLE_LAND = f_min, the paper's bidirectional allocation; not the default
-  because it limit-cycles in manoeuvring normal approaches) it hits within 0.2 m/s of the
-  request in all 24, and at 40°, 5 m/s, seed 3 `baseline` hits at 5.2 m/s, its unconditional
-  reverse thrust slams the vehicle onto the slope and it rotates over its downhill legs
-  (tilt > 120°, just short of the platform's edge: the paper's failure mode), while
-  `proposed` hits at 5.0 m/s and lands. That is the case kept here. Over the sweep the claim
-  is not general: `baseline` lands 14/24, `proposed` (F_IDLE_LAND = f_min) 12/24; `proposed`
-  lands where `baseline` fails in that one case, `baseline` where `proposed` fails in three
-  (40°/6 m/s seeds 5 and 6, 45°/6 m/s seed 5), both fail in eight (at 45°/6 m/s mostly
-  slides over the 3 m platform's edge). Before the approach reference was leashed (modes.py)
-  its reference ran up to 16 m ahead and the inner loop's z row reached -3600 m/s².
+  5 and 6 m/s, seeds 1-6, 24 flights per controller, impact speeds as measured). At 40°,
+  5 m/s, seed 3 `baseline` hits at 5.2 m/s, its unconditional reverse thrust slams the
+  vehicle onto the slope and it rotates over its downhill legs (tilt > 120°, just short of the
+  platform's edge: the paper's failure mode), while `proposed` hits at 4.9 m/s and lands.
+  That is the case kept here. Over the sweep `baseline` lands 14/24, `proposed` 16/24:
+  `proposed` lands where `baseline` fails in three cases (this one, 45°/6 m/s seeds 2 and 6,
+  at 5.7 against 6.0-6.1 m/s), `baseline` where `proposed` fails in one (45°/5 m/s seed 6),
+  both fail in seven (at 45°/6 m/s mostly slides over the 3 m platform's edge). This needs
+  `proposed`'s reverse thrust on the final approach (F_IDLE_LAND = f_min, see proposed.py):
+  with a forward idle there the larger CoM-offset draws cannot descend fast (seeds 2-3 hit
+  0.8-1.9 m/s short, in seeds 5-6 six flights climbed away and never touched down), and with
+  the earlier attitude TD bound (TD_ATT_R = 200, outer.py) `proposed` landed 12/24. Before the
+  approach reference was leashed (modes.py) its reference ran up to 16 m ahead and the inner
+  loop's z row reached -3600 m/s².
 """
 from __future__ import annotations
 
@@ -57,10 +56,8 @@ HOLD_S = 6.0
 SETTLED_S = 4.0              # the last seconds of the hold that count as settled
 COM_OFFSET = [0.1, 0.0, -0.03]
 
-# the steep case: `baseline` tips over, `proposed` lands (see the module docstring); `proposed`
-# with reverse thrust allowed on its final approach (the paper's bidirectional allocation)
+# the steep case: `baseline` tips over, `proposed` lands (see the module docstring)
 STEEP = {"incline_deg": 40.0, "impact_speed": 5.0, "seed": 3}
-STEEP_PARAMS = {"proposed": {"F_IDLE_LAND": -3.3}, "baseline": {}}
 
 
 def scenario(variant: str, **sections) -> dict:
@@ -137,8 +134,7 @@ def hover(tmp_path_factory):
 
 def steep_scenario(variant: str, case: dict) -> dict:
     return scenario(variant, world={"incline_deg": case["incline_deg"]},
-                    mission={"impact_speed": case["impact_speed"]}, seed=case["seed"],
-                    controller={"variant": variant, "params": STEEP_PARAMS[variant]})
+                    mission={"impact_speed": case["impact_speed"]}, seed=case["seed"])
 
 
 def impact_speed(r) -> float:

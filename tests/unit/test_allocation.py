@@ -181,3 +181,31 @@ def test_small_spd_solve_matches_numpy(n, seed):
     g = rng.normal(size=n)
     x = Allocator._spd_solve(N.tolist(), g.tolist())
     np.testing.assert_allclose(x, np.linalg.solve(N, g), rtol=1e-9, atol=1e-12)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.floats(-10.0, 30.0), st.floats(-3, 3), st.floats(-3, 3), st.floats(-0.3, 0.3),
+       st.tuples(*[st.sampled_from([-1, 1])] * 4))
+def test_per_rotor_direction_bounds_give_the_bounded_optimum(T, tx, ty, tz, d):
+    """Per-rotor bounds (proposed's F_REV_HYST: each rotor confined to one spin direction,
+    forward [idle, f_max] or reverse [f_min, -idle]): every bound holds, the yaw row uses the
+    confined directions, and F is the weighted least-squares optimum over that box."""
+    idle = 0.2
+    lo = np.array([idle if di > 0 else AF.f_min for di in d])
+    hi = np.array([AF.f_max if di > 0 else -idle for di in d])
+    U = np.array([T, tx, ty, tz])
+    out = ALLOC.allocate(U, d, f_low=lo, f_high=hi)
+    F = out.thrust
+    assert np.all(F >= lo - 1e-9) and np.all(F <= hi + 1e-9)
+    assert out.signs == tuple(d)
+    A, b = _weighted_problem(ALLOC, d, U)
+    ref = lsq_linear(A, b, bounds=(lo, hi), method="bvls", tol=1e-14)
+    assert _cost(A, b, F) <= _cost(A, b, ref.x) * (1 + 1e-7) + 1e-10
+    np.testing.assert_allclose(out.residual, wrench_from_thrust(F, AF) - U, atol=1e-9)
+
+
+def test_inverse_is_the_unbounded_analytic_stage():
+    U = np.array([2.0, 0.5, -1.5, 0.05])                 # wants reverse thrust somewhere
+    F = ALLOC.inverse(U)
+    np.testing.assert_allclose(wrench_from_thrust(np.array(F), AF), U, atol=1e-9)
+    assert min(F) < 0.0
