@@ -118,21 +118,26 @@ DEFAULTS: dict[str, float] = {
     # the attitude manoeuvres, and the inner loop's robust gain with the ESC's reversal dead
     # time can limit-cycle (20°/4 m/s seeds 2-3: full-range bang-bang, crash). With the
     # earlier attitude TD bound (TD_ATT_R = 200) that was 2 of 12 against 7 of 12, and the
-    # default was F_IDLE. F_REV_HYST (below) removes most of those limit cycles, at a price.
+    # default was F_IDLE. F_REV_HYST and F_REV_DWELL (below) remove most of those limit cycles.
     "F_IDLE_LAND": -3.3,
-    # Spin-direction hysteresis on the final approach [N] (ours; 0 = off, the default). With
-    # F_IDLE_LAND below zero each rotor then keeps one direction -- forward within
-    # [F_IDLE, f_max], reverse within [F_IDLE_LAND, -F_IDLE] -- and changes only when the
-    # unbounded allocation (β_act⁻¹ U) wants it more than this far beyond zero, so that a rotor
-    # wanted near zero does not pay the ESC's reversal dead time on every crossing. Measured
-    # (TD_ATT_R = 50, F_IDLE_LAND = f_min): normal approaches (20° and 40°, 2 and 4 m/s,
-    # seeds 1-3) landed 11 of 12, all within 0.3 m/s of the request, with 2.5 N (1.0: 9,
-    # 1.5: 10, off: 8). But in vertical steep descents (40° and 45°, 5 and 6 m/s, seeds 1-6) the
-    # light rotor of a CoM-offset draw wants a steady -1 to -2 N, stays forward and the vehicle
-    # hits short (seeds 2-3: 4.1-4.2 m/s): 19 of 24 landed but 13 of 24 within 0.3 m/s (1.0:
-    # 14 and 15, 1.5: 15 and 14; off: 16 and 18), and the steep regression case hits at
-    # 4.2 m/s. So it is off by default; 2.5 suits campaigns of normal approaches.
-    "F_REV_HYST": 0.0,
+    # Spin-direction hysteresis on the final approach (ours). With F_IDLE_LAND below zero each
+    # rotor keeps one direction -- forward within [F_IDLE, f_max], reverse within
+    # [F_IDLE_LAND, -F_IDLE] -- and changes only when the unbounded allocation (β_act⁻¹ U) wants
+    # it more than F_REV_HYST [N] beyond zero, or has wanted it beyond F_IDLE on the other side
+    # for F_REV_DWELL [s]: a steady want (a CoM-offset draw's light rotor in a fast descent) is
+    # followed, one oscillating about zero is not, so the rotor does not pay the ESC's reversal
+    # dead time on every crossing. Without it (both 0) the inner loop limit-cycled wherever a
+    # rotor was wanted near zero thrust: `no_nn` at 10°, 1 m/s (seed 0) hit at 3.05 m/s and
+    # separated, `proposed` at 47.5°/1.5 m/s and 60°/1.5 m/s (seed 7) at 2.8 and 3.3 m/s; with
+    # the defaults at 1.01, 1.48 and 1.50 m/s. Sweeps (TD_ATT_R = 50, F_IDLE_LAND = f_min):
+    # normal approaches (20° and 40°, 2 and 4 m/s, seeds 1-3) land 12/12, all within 0.3 m/s
+    # of the request (off: 8/12; F_REV_HYST alone, 0.5 / 1.0 / 1.5 / 2.5 N: 9, 9, 10, 11);
+    # vertical steep descents (40° and 45°, 5 and 6 m/s, seeds 1-6) land 13/24 (off: 16;
+    # F_REV_HYST = 2.5 alone: 19, but its light rotors stayed forward and seeds 2-3 hit at
+    # 4.1-4.2 m/s). The steep sweep sits at the edge of what survives and changes with any
+    # detail (0.15 s instead of 0.125 s: 12/24); the limit cycles were systematic.
+    "F_REV_HYST": 2.5,
+    "F_REV_DWELL": 0.125,
     # Eq. 8's multiplier while airborne (0: the nominal Z_B, 1: the dynamic K_nn_eff of Eq. 12
     # everywhere). Eq. 12 raises K_nn_eff with the inner loop's error ‖ē‖ up to K_safe; feeding
     # that into the outer loop's gain (Eq. 8) makes an attitude error stiffen the position loop,
@@ -234,7 +239,7 @@ class ZmpMracCascade:
         self._knn_nominal_airborne = p["KNN_OUT_FLIGHT"] < 0.5
         self._z_b, self._tau_z_max, self._f_idle = p["Z_B"], p["TAU_Z_MAX"], p["F_IDLE"]
         self._f_idle_land = p["F_IDLE_LAND"]
-        self._f_rev_hyst = p["F_REV_HYST"]
+        self._f_rev_hyst, self._f_rev_dwell = p["F_REV_HYST"], p["F_REV_DWELL"]
         self._yaw_jr_comp = p["YAW_JR_COMP"] > 0.5
         self._jr, self._two_k_tau, self._four_k_b = af.j_prop + af.j_motor, 2.0 * af.k_tau, 4.0 * af.k_b
         self._tz_gain_key = None                  # (m̂, dt) of the cached yaw pre-filter gain
@@ -250,6 +255,7 @@ class ZmpMracCascade:
         self._tau_prev = (0.0, 0.0, 0.0)
         self._sign = [1, 1, 1, 1]
         self._dir = [1, 1, 1, 1]                  # spin directions of the hysteresis (F_REV_HYST)
+        self._dwell = [0.0, 0.0, 0.0, 0.0]       # how long each rotor was wanted the other way
         self._sat_prev = False
         self._tz_f = 0.0
         self._F = np.zeros(4)
@@ -340,21 +346,24 @@ class ZmpMracCascade:
             tz = self._tz_f
         allocator = self.allocator_c if contact else self.allocator
         U = (u1, tx, ty, tz)
-        hyst = self._f_rev_hyst
-        if contact or not ref.landing or hyst <= 0.0 or self._f_idle_land >= 0.0:
+        hyst, dwell = self._f_rev_hyst, self._f_rev_dwell
+        if (contact or not ref.landing or (hyst <= 0.0 and dwell <= 0.0)
+                or self._f_idle_land >= 0.0):
             self._dir = [1, 1, 1, 1]
+            self._dwell = [0.0, 0.0, 0.0, 0.0]
             F, used_qp, saturated = allocator.allocate_lists(
                 U, self._sign, fixed,
                 None if contact else (self._f_idle_land if ref.landing else self._f_idle))
-        else:                                               # F_REV_HYST, see DEFAULTS
-            d = self._dir
+        else:                                               # F_REV_HYST, F_REV_DWELL
+            d, tw = self._dir, self._dwell
             want = allocator.inverse(U, d)
-            for i in range(4):
-                if d[i] > 0 and want[i] < -hyst:
-                    d[i] = -1
-                elif d[i] < 0 and want[i] > hyst:
-                    d[i] = 1
             fi, fr, fmax = self._f_idle, self._f_idle_land, allocator.f_max
+            for i in range(4):
+                back = -d[i] * want[i]                      # how far it is wanted the other way
+                tw[i] = tw[i] + x.dt if back > fi else 0.0
+                if (hyst > 0.0 and back > hyst) or (dwell > 0.0 and tw[i] >= dwell):
+                    d[i] = -d[i]
+                    tw[i] = 0.0
             F, used_qp, saturated = allocator.allocate_lists(
                 U, d, fixed, [fi if di > 0 else fr for di in d],
                 [fmax if di > 0 else -fi for di in d])
