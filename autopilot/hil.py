@@ -231,8 +231,14 @@ class HilClient:
                 self.seen = True
                 dec.add_message(m, samples)
 
-    def send_actuators(self, t_us: int, commands, armed: bool, lockstep: bool) -> None:
-        self.link.send_raw(self.encoder.encode(t_us, commands, armed, lockstep), self.vehicle)
+    def send_actuators(self, t_us: int, commands, armed: bool, lockstep: bool) -> bytes:
+        """Send the answer to the sample of t_us; returns the frame (to answer a re-send)."""
+        frame = self.encoder.encode(t_us, commands, armed, lockstep)
+        self.link.send_raw(frame, self.vehicle)
+        return frame
+
+    def resend(self, frame: bytes) -> None:
+        self.link.send_raw(frame, self.vehicle)
         self.link.frames_out += 1
 
     def keepalive(self) -> None:

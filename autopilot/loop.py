@@ -26,6 +26,8 @@ from .modes import Modes
 
 DT = 1e-3
 CYCLE_HIST_US = 20000
+ANSWERS_KEPT = 16            # answers kept for re-sent lockstep samples (the vehicle leads by 2)
+STALE_US = 100_000           # a sample up to this far back is a late duplicate, not a reset [us]
 
 _K_B, _K_B_REV = NOMINAL.k_b, NOMINAL.k_b_rev
 _OMEGA_MAX, _OMEGA_MAX_REV = NOMINAL.omega_max, NOMINAL.omega_max_rev
@@ -61,6 +63,7 @@ class Autopilot:
         self.pub = bus.Publisher(self.session, ports.instance, "autopilot")
         self.t = 0.0
         self.t_us_last = -1
+        self._answers: dict[int, bytes] = {}          # t_us -> actuator frame, the last few
         # 1 µs bins of the cycle time, free flight (no landing-gear switch) and contact
         self.cycle_hist = {"flight": np.zeros(CYCLE_HIST_US, dtype=np.int64),
                            "contact": np.zeros(CYCLE_HIST_US, dtype=np.int64)}
@@ -81,12 +84,25 @@ class Autopilot:
         self.gcs.modes = self.modes
         self.controller.reset()
         self.t, self.t_us_last = 0.0, -1
+        self._answers.clear()
 
     # -- one cycle ----------------------------------------------------------------------------
     def cycle(self, s: SensorSample) -> None:
         t0 = time.perf_counter()
-        if s.t_us < self.t_us_last:                 # time went backwards without a reset message
-            self.reset()
+        if s.t_us <= self.t_us_last:
+            # The lockstep vehicle re-sends the samples it has no answer to after RESEND_S of
+            # wall time (sitl/vehicle.py), so on a loaded machine a sample already answered can
+            # come again, after a newer one. Answer it again with the same frame (its answer
+            # may have been the lost datagram) and leave the flight alone: treating it as a
+            # reset disarmed the autopilot mid take-off (seen with a test suite running
+            # alongside a campaign). Only a jump back beyond the answers kept is a reset.
+            frame = self._answers.get(s.t_us)
+            if frame is not None:
+                self.hil.resend(frame)
+                return
+            if self.t_us_last - s.t_us <= STALE_US:
+                return                               # a late duplicate: nothing to answer
+            self.reset()                             # time went backwards, no reset message
         self.t_us_last = s.t_us
         t = s.t_us * 1e-6
         dt = DT if self.t == 0.0 else min(max(t - self.t, 1e-4), 0.02)
@@ -106,7 +122,10 @@ class Autopilot:
             thrust, internals = [0.0, 0.0, 0.0, 0.0], {}
         u = rotor_commands(thrust)
         cyc = (time.perf_counter() - t0) * 1e6       # sample in -> command ready (no syscall)
-        self.hil.send_actuators(s.t_us, u, armed, self.lockstep)
+        answers = self._answers
+        answers[s.t_us] = self.hil.send_actuators(s.t_us, u, armed, self.lockstep)
+        if len(answers) > ANSWERS_KEPT:
+            del answers[next(iter(answers))]         # the oldest (insertion order)
         self.cycle_hist["contact" if s.switches else "flight"][min(int(cyc), CYCLE_HIST_US - 1)] += 1
         self.cycles += 1
         self.gcs.state = {"t": t, "p": s.p, "v": s.v, "q": s.q, "w": s.w}
