@@ -50,8 +50,8 @@ K_nn is the caller's: `proposed` passes Z_B airborne and Eq. 12's K_nn_eff in co
   the rotors give, the slew-limited rotors (A24) made the saturated loop limit-cycle and
   `proposed` crashed in the air in 2 of 3 normal approaches at 40°, 2 m/s (seeds 1-3), and at
   20° hit at 1.4-2.4 m/s; with r = 50 all six land within 0.1 m/s of the requested speed, and
-  the vertical 5 x 5 grid's cells stay within a few J (its totals within 0.03 %). η̈_ref is the TD's own fhan output ((x2_k - x2_{k-1})/dt, exact
-  for Han's update).
+  the vertical 5 x 5 grid's cells stay within a few J (its totals within 0.03 %). η̈_ref is
+  the TD's own fhan output ((x2_k - x2_{k-1})/dt, exact for Han's update).
 * Contact phase (Eq. 7 and the kinematic truncation of §2.3.2): e_p = [0, 0, e_pz], e_v =
   [0, 0, e_vz] with p_ref = p, v_ref,xy = 0, a_ref = 0 (the truncation is of the horizontal
   references); e_pz is Algorithm 1 line 46's override and e_vz = v_ref,z - v_z with the

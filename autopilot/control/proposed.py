@@ -110,7 +110,7 @@ DEFAULTS: dict[str, float] = {
     # rotor windmills far above its command (0.86 N for 0.2 N at 4 m/s), and the allocation buys
     # the offset's torque with collective, so the smallest thrust it can give is near or above
     # m g. Measured with F_IDLE here (vertical approach, 40° and 45°, 5 and 6 m/s, seeds 1-6,
-    # 24 flights): 9 of 18 impacts within 0.3 m/s of the request (seeds 2-3: 1.8-1.9 m/s short),
+    # 24 flights): 9 of 18 impacts within 0.3 m/s of the request (seeds 2-3: 0.8-1.9 m/s short),
     # and 6 flights never touched down: the vehicle climbed away, u1 at the floor (3.9 N) but
     # the rotors at [8.3, 8.3, 0.2, 0.2] N, to 30 m in 40 s (seed 6). With f_min: no climb-away,
     # 18 of 24 within 0.3 m/s, 16 landed (F_IDLE: 15). In normal approaches (20° and 40°, 2 and
@@ -256,6 +256,7 @@ class ZmpMracCascade:
         self._sign = [1, 1, 1, 1]
         self._dir = [1, 1, 1, 1]                  # spin directions of the hysteresis (F_REV_HYST)
         self._dwell = [0.0, 0.0, 0.0, 0.0]       # how long each rotor was wanted the other way
+        self._dir_bounds = None                   # their per-rotor bounds; None: all forward
         self._sat_prev = False
         self._tz_f = 0.0
         self._F = np.zeros(4)
@@ -349,24 +350,30 @@ class ZmpMracCascade:
         hyst, dwell = self._f_rev_hyst, self._f_rev_dwell
         if (contact or not ref.landing or (hyst <= 0.0 and dwell <= 0.0)
                 or self._f_idle_land >= 0.0):
-            self._dir = [1, 1, 1, 1]
-            self._dwell = [0.0, 0.0, 0.0, 0.0]
+            if self._dir_bounds is not None:                # leave the hysteresis: all forward
+                self._dir[:] = (1, 1, 1, 1)
+                self._dwell[:] = (0.0, 0.0, 0.0, 0.0)
+                self._dir_bounds = None
             F, used_qp, saturated = allocator.allocate_lists(
                 U, self._sign, fixed,
                 None if contact else (self._f_idle_land if ref.landing else self._f_idle))
         else:                                               # F_REV_HYST, F_REV_DWELL
             d, tw = self._dir, self._dwell
             want = allocator.inverse(U, d)
-            fi, fr, fmax = self._f_idle, self._f_idle_land, allocator.f_max
+            fi = self._f_idle
+            flipped = self._dir_bounds is None
             for i in range(4):
                 back = -d[i] * want[i]                      # how far it is wanted the other way
                 tw[i] = tw[i] + x.dt if back > fi else 0.0
                 if (hyst > 0.0 and back > hyst) or (dwell > 0.0 and tw[i] >= dwell):
                     d[i] = -d[i]
                     tw[i] = 0.0
-            F, used_qp, saturated = allocator.allocate_lists(
-                U, d, fixed, [fi if di > 0 else fr for di in d],
-                [fmax if di > 0 else -fi for di in d])
+                    flipped = True
+            if flipped:                                     # the bounds follow the directions
+                fr, fmax = self._f_idle_land, allocator.f_max
+                self._dir_bounds = ([fi if di > 0 else fr for di in d],
+                                    [fmax if di > 0 else -fi for di in d])
+            F, used_qp, saturated = allocator.allocate_lists(U, d, fixed, *self._dir_bounds)
         self._sat_prev = saturated
         f1, f2, f3, f4 = F
         l = self.af.arm
