@@ -26,6 +26,13 @@ Readings and choices (the paper is silent; each is a parameter):
 * Γ_V is not given: Γ_V = GAMMA_V I30 with GAMMA_V = 0.0014, the base scale of Γ_W. In flight
   with ‖r̄_c‖ ~ 1 the hidden layer then moves on a ~10³ s time scale and ~25 s under the contact
   boost α_mrac = 28: slower than the output layer, Lewis's usual two time scales.
+* Eq. 17 weights its forcing by M̂_x and not its leakage, so the network's steady output is
+  (Ŵᵀ Φ)_j = ΣΦ² (M̂_x r̄_c)_j / (κ‖r̄_c‖) with κ = ĉ1/Z_B ≈ γ‖r̄_c‖/(σ_c1 Z_B): on the attitude
+  rows it carries Î (≈ 0.01 kg m²), ‖Ŵᵀ Φ‖ ‖r̄_c‖ ≲ ΣΦ² Î Z_B σ_c1/γ ≈ 0.02 ΣΦ² rad/s³, whatever
+  Γ_W is (unit test). NN_LEAK_MX = 1 (ours, off by default) weights the leakage by M̂_x's
+  diagonal (m̂, Îxx, Îyy, Îzz) too -- Lewis's law with Γ_W M̂_x as its rate -- and the bound
+  loses its Î: ΣΦ² Z_B σ_c1/γ ≈ 2.2 ΣΦ². It is the reading under which the network can hold a
+  CoM offset's torque at all; tests/integration/test_controllers.py has what it does in flight.
 * V̂ starts at a seeded uniform draw in ±NN_V_INIT (0.1): with V̂ = 0, Φ = tanh(0) = 0 and both
   Eq. 17 and Eq. 18 have a zero forcing term for ever. Ŵ starts at 0, ĉ1 at 0.
 * ĉ1 is clamped to [0, C1_MAX] (§2.4.2's "preset software saturation limit ĉ1,max"; value not
@@ -94,6 +101,7 @@ DEFAULTS: dict[str, float] = {
     "NN_V_INIT": 0.1,          # ours: V̂(0) uniform in ±NN_V_INIT (seeded)
     "ALPHA_MRAC": 28.0,        # α_mrac: contact learning boost (Remark 1, Table 1)
     "KAPPA_STATIC": 0.1,       # ours: static e-modification κ of the conventional MRAC
+    "NN_LEAK_MX": 0.0,         # ours: 1 = Eq. 17's leakage weighted by M̂_x's diagonal like its forcing
     # Reading of Eq. 15's u_nn3 (see the module docstring): 1 = the whole third row of u_base
     # (Eq. 13), the literal "third element of u_base" (default); 0 = the network's z output
     # (P Ŵᵀ Φ)_3 alone.
@@ -101,7 +109,7 @@ DEFAULTS: dict[str, float] = {
 }
 #: the parameters that only the network uses (a variant without it leaves them out)
 NN_KEYS = ("GAMMA_C1", "SIGMA_C1", "C1_MAX", "GAMMA_W_SCALE", "GAMMA_W_XY", "GAMMA_W_Z",
-           "GAMMA_W_RP", "GAMMA_W_YAW", "GAMMA_V", "NN_V_INIT", "ALPHA_MRAC", "KAPPA_STATIC")
+           "GAMMA_W_RP", "GAMMA_W_YAW", "GAMMA_V", "NN_V_INIT", "ALPHA_MRAC", "KAPPA_STATIC", "NN_LEAK_MX")
 #: the parameters of Eq. 12 beyond Z_B
 DYNAMIC_GAIN_KEYS = ("K_SAFE", "ETA_S", "K_S")
 
@@ -187,6 +195,7 @@ class Mrac:
         self._gain = (p["Z_B"], p["K_SAFE"], p["ETA_S"], p["K_S"], p["K_Z"])
         self._u1_full = p["U1_INNER_FULL"] >= 0.5
         self._kappa = ({"dynamic": None, "static": p["KAPPA_STATIC"], "none": 0.0}[cfg.leakage])
+        self._leak_mx = p["NN_LEAK_MX"] >= 0.5
 
     def reset(self) -> None:
         """Back to the initial weights (seeded)."""
@@ -211,6 +220,7 @@ class Mrac:
         self.w_norm = 0.0
         self.v_norm = float(np.sqrt(np.vdot(self.V, self.V)))
         self.u_base = (0.0,) * 6
+        self.nn_out = (0.0,) * 4                        # Ŵᵀ Φ on z, φ, θ, ψ (Eq. 13)
 
     @property
     def W(self) -> np.ndarray:
@@ -271,6 +281,7 @@ class Mrac:
             y = np.dot(phi_h, self._Wa).tolist()            # Ŵᵀ Φ (z, φ, θ, ψ)
         else:
             y = (0.0,) * 4
+        self.nn_out = y
         z_norm = math.sqrt(self.w_norm * self.w_norm + self.v_norm * self.v_norm)
 
         # Eq. 12 and Eq. 11-13.
@@ -328,25 +339,32 @@ class Mrac:
         sv = b * self.gamma_v * nr                           # Γ_V ‖r̄_c‖
         lk = -kappa * nr * b                                 # leakage rate per unit Γ
         # (equal rates give equal coefficients: Γ_W's z and yaw entries are equal by default)
+        if self._leak_mx:                                   # leakage weighted like the forcing
+            lz, lx, ly, lyaw = lk * gz * mass, lk * grp * ixx, lk * grp * iyy, lk * gyaw * izz
+        else:
+            lz, lx, ly, lyaw = lk * gz, lk * grp, lk * grp, lk * gyaw
         if self._have_prev:                                  # ETD2
-            ez, nz, pz = etd2_scalar(lk * gz, dt)
-            er, nr_, pr = etd2_scalar(lk * grp, dt)
-            ey, ny, py = (ez, nz, pz) if gyaw == gz else etd2_scalar(lk * gyaw, dt)
+            ez, nz, pz = etd2_scalar(lz, dt)
+            er, nr_, pr = etd2_scalar(lx, dt)
+            eq, nq, pq = (er, nr_, pr) if ly == lx else etd2_scalar(ly, dt)
+            ey, ny, py = (ez, nz, pz) if lyaw == lz else etd2_scalar(lyaw, dt)
             ev, nv, pv = etd2_scalar(lk * self.gamma_v, dt)
         else:                                               # ETD1 start (no f_{n-1})
-            ez, nz = etd1_scalar(lk * gz, dt)
-            er, nr_ = etd1_scalar(lk * grp, dt)
-            ey, ny = (ez, nz) if gyaw == gz else etd1_scalar(lk * gyaw, dt)
+            ez, nz = etd1_scalar(lz, dt)
+            er, nr_ = etd1_scalar(lx, dt)
+            eq, nq = (er, nr_) if ly == lx else etd1_scalar(ly, dt)
+            ey, ny = (ez, nz) if lyaw == lz else etd1_scalar(lyaw, dt)
             ev, nv = etd1_scalar(lk * self.gamma_v, dt)
-            pz = pr = py = pv = 0.0
+            pz = pr = pq = py = pv = 0.0
             self._have_prev = True
         Wa, V = self._Wa, self.V
         e4, C = self._e4, self._C
         e4[0] = ez
-        e4[1] = e4[2] = er
+        e4[1] = er
+        e4[2] = eq
         e4[3] = ey
-        C[0] = (g[0] * nz, g[1] * nr_, g[2] * nr_, g[3] * ny)
-        C[1] = (gp[0] * pz, gp[1] * pr, gp[2] * pr, gp[3] * py)
+        C[0] = (g[0] * nz, g[1] * nr_, g[2] * nq, g[3] * ny)
+        C[1] = (gp[0] * pz, gp[1] * pr, gp[2] * pq, gp[3] * py)
         np.multiply(Wa, e4, Wa)                             # Eq. 17: Ŵ <- E Ŵ + c_n f_n + c_p f_p
         np.add(Wa, np.matmul(self._PHT, C, self._dW), Wa)
         np.multiply(self._X, sv * nv, self._Xs0)            # Xs = XX.T * (c_n s_n, c_p s_{n-1})

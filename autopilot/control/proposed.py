@@ -156,6 +156,7 @@ TELEMETRY_KEYS = (
     "u1_out", "u1", "tau_x", "tau_y", "tau_z", "phi_ref", "theta_ref", "psi_ref",
     "thrust_1", "thrust_2", "thrust_3", "thrust_4", "used_qp", "saturated", "mass_hat",
     "m_hat", "ixx_hat", "iyy_hat", "izz_hat", "u_nn3", "r_z", "r_phi", "r_theta", "r_psi",
+    "nn_z", "nn_phi", "nn_theta", "nn_psi",
 )
 
 
@@ -402,6 +403,8 @@ class ZmpMracCascade:
             "ixx_hat": inertia[0], "iyy_hat": inertia[1], "izz_hat": inertia[2],
             "u_nn3": u_nn3, "r_z": mrac.r_bar[0], "r_phi": mrac.r_bar[1],
             "r_theta": mrac.r_bar[2], "r_psi": mrac.r_bar[3],
+            "nn_z": mrac.nn_out[0], "nn_phi": mrac.nn_out[1], "nn_theta": mrac.nn_out[2],
+            "nn_psi": mrac.nn_out[3],
         }
         self._tel = tel
         return Output(F, tel)

@@ -18,7 +18,13 @@ tests were written:
   ×10⁴: 40.4 mm, but that flight crashed on landing). The 11 % that `proposed` gains comes from
   the attitude gain K_nn_eff K_d,in + K_z (‖Ẑ‖_F + Z_B), ~13 % higher with the network: the V̂ in
   Eq. 11's ‖Ẑ‖_F and Eq. 12's expansion (K_nn_eff ≈ 33 under the persistent error vs Z_B = 16.4
-  in `no_nn`).
+  in `no_nn`). With NN_LEAK_MX = 1 (Eq. 17's leakage weighted by M̂_x like its forcing, see
+  mrac.py) and GAMMA_W_SCALE ×10⁵ the network does take part: its pitch output (telemetry
+  `nn_theta`) reaches -6 rad/s² (43.2 mm) and with GAMMA_V ×10 -12 to -16 rad/s², ~15 % of
+  the torque (38.4 mm, ratio 0.65); but V̂ then grows Hebbian-fashion, the larger ‖V̂‖ stiffens
+  Eq. 11's robust gain until roll limit-cycles, ĉ1 and so κ rise and the output collapses (15 s
+  hold: 50.4 vs 58.4 mm, 0.86). A larger V̂(0) (NN_V_INIT 0.3-1.0) gives 34-37 mm, through the
+  robust gain alone (network output ~1 rad/s²) and with the same roll limit cycle.
 * m̂ after take-off against the drawn mass: -1.2 % (`proposed`), -1.6 % (`no_nn`).
 * steep incline (vertical approach, high friction; `gcs campaign` sweeps of 40° and 45°,
   5 and 6 m/s, seeds 1-6, 24 flights per controller, impact speeds as measured). `proposed`

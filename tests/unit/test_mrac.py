@@ -86,6 +86,27 @@ def test_proposed_stays_bounded_while_plain_lewis_winds_up(held):
           f"plain Lewis: {h_plain[-1].round(3)}")
 
 
+@pytest.mark.parametrize("leak_mx", [0.0, 1.0])
+def test_eq17_equilibrium_output(leak_mx):
+    """Under a held error with V̂ frozen (Γ_V = 0, so Φ is constant) Ŵ settles where Eq. 17's
+    forcing meets its leakage: Ŵ = Φ (M̂_x r̄_c)ᵀ / (κ‖r̄_c‖), so the network's output is
+    (Ŵᵀ Φ)_j = ΣΦ² (M̂_x r̄_c)_j / (κ‖r̄_c‖), κ = ĉ1/Z_B = γ‖r̄_c‖/(σ_c1 Z_B): it scales with Î on
+    the attitude rows (≈ 0.01 kg m²). With NN_LEAK_MX the leakage carries M̂_x's diagonal as
+    well and the output is ΣΦ² r̄_j / (κ‖r̄_c‖), free of Î. (η = 0 here, so M̂_x is diagonal.)"""
+    p = {**P, "GAMMA_W_SCALE": 1.4, "GAMMA_V": 0.0, "NN_LEAK_MX": leak_mx}
+    m = Mrac(NOMINAL, p, MracConfig(), dt=DT)
+    for _ in range(20000):
+        m.update(E_P, ZERO, P_REF, ZERO, ZERO, ETA_REF, ZERO, ZERO, ZERO, ZERO, 1.0, INERTIA,
+                 1.0, False)
+    r = np.array(m.r_bar)
+    nr = np.linalg.norm(r)
+    kappa = P["GAMMA_C1"] * nr / (P["SIGMA_C1"] * P["Z_B"])
+    assert m.c1 / P["Z_B"] == pytest.approx(kappa, rel=1e-9)
+    weight = np.ones(4) if leak_mx else np.array([1.0, *INERTIA])
+    phi2 = float(np.dot(m._phi, m._phi))
+    np.testing.assert_allclose(m.nn_out, phi2 * weight * r / (kappa * nr), rtol=1e-6)
+
+
 def test_static_leakage_is_not_enough():
     """The conventional e-modification (no_rules) still winds up under the held error."""
     _, h = hold(MracConfig(leakage="static"), 6.0)
