@@ -77,6 +77,18 @@ def mission_items(scenario: dict, world: dict, af: Airframe) -> list[tuple]:
     ]
 
 
+def unused_path(path: Path) -> Path:
+    """`path`, or `<stem>-2<suffix>`, `-3`, ... if a file is there already: a flight flown again
+    under the same name (a campaign's re-fly of a point, two flights started within a second)
+    never writes over the log of the earlier one."""
+    n = 2
+    out = path
+    while out.exists():
+        out = path.with_name(f"{path.stem}-{n}{path.suffix}")
+        n += 1
+    return out
+
+
 class Flight:
     def __init__(self, scenario: dict, connect: bool = False, instance: int | None = None,
                  log_dir: str | Path = "logs", log_name: str | None = None, verbose: bool = True):
@@ -87,7 +99,7 @@ class Flight:
         name = log_name or (f"{stamp}-{scenario['controller']['variant']}-a{scenario['world']['incline_deg']:g}"
                             f"-v{scenario['mission']['impact_speed']:g}-{scenario['world']['friction']}"
                             f"-{scenario['mission']['approach']}-s{scenario['seed']}.mcap")
-        self.log_path = Path(log_dir) / name
+        self.log_path = unused_path(Path(log_dir) / name)
         self.stack = None
         self.rec: Recorder | None = None
         self.gs: GroundStation | None = None

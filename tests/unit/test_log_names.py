@@ -1,0 +1,21 @@
+"""A flight never writes over an earlier flight's log."""
+from __future__ import annotations
+
+from gcs.flight import Flight, unused_path
+from landing_contract.scenario import defaults
+
+
+def test_unused_path_counts_up(tmp_path):
+    p = tmp_path / "seed7.mcap"
+    assert unused_path(p) == p
+    p.write_bytes(b"earlier flight")
+    assert unused_path(p) == tmp_path / "seed7-2.mcap"
+    (tmp_path / "seed7-2.mcap").write_bytes(b"")
+    assert unused_path(p) == tmp_path / "seed7-3.mcap"
+
+
+def test_flight_keeps_an_existing_log(tmp_path):
+    (tmp_path / "a.mcap").write_bytes(b"earlier flight")
+    f = Flight(defaults(), instance=99, log_dir=tmp_path, log_name="a.mcap", verbose=False)
+    assert f.log_path == tmp_path / "a-2.mcap"
+    assert (tmp_path / "a.mcap").read_bytes() == b"earlier flight"
