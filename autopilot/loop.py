@@ -179,8 +179,9 @@ class Autopilot:
                     self.pub.flush()          # idle (paused, or the peer is gone): send batches
             else:
                 delay = next_tick - time.monotonic()
-                if delay > 0:
-                    select.select(socks, [], [], delay)
+                if delay > 0:                 # wake for the GCS only: the HIL socket is read
+                    select.select(socks[1:], [], [], delay)   # at the tick (waiting on it too
+                    # spun the loop: a sample arrives between ticks and stays unread till then)
                 self.gcs.poll()
                 now = time.monotonic()
                 if now >= next_tick:

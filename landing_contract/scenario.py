@@ -42,7 +42,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "hold_s": (float, 0.0),              # hover above the platform this long before the approach [s]
     },
     "controller": {
-        "variant": (str, "baseline"),
+        "variant": (str, "proposed"),
         "params": (dict, {}),
     },
     "link": {

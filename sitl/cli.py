@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     u = sub.add_parser("up", help="start a vehicle and its autopilot, print the endpoints")
     u.add_argument("--instance", type=int, default=0, help="moves every port by N")
     u.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
-    u.add_argument("--controller", default="baseline")
+    u.add_argument("--controller", default="proposed")
     u.add_argument("--scenario", help="scenario TOML for the world")
     dn = sub.add_parser("down", help="stop a stack started by `sitl up`")
     dn.add_argument("--instance", type=int, default=0)

@@ -18,11 +18,19 @@ from pathlib import Path
 from landing_contract.ports import RUN_DIR, Ports
 
 
+#: Both processes do small linear algebra (30x30 at most) on a 1 kHz loop. A multi-threaded
+#: BLAS keeps worker threads spinning after each call: in real time the autopilot's took most
+#: of a core from the vehicle on a 2-core machine, the proposed cycle went from ~0.1 ms to
+#: 1.3 ms, the loop ran at ~500 Hz and the flight hit at 3.5 m/s instead of 0.8. Results are
+#: bit-identical either way (lockstep J unchanged). A value set by the user wins.
+SINGLE_THREADED_MATH = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
 @dataclass
 class Stack:
     instance: int
     clock: str = "realtime"
-    controller: str = "baseline"
+    controller: str = "proposed"
     params: dict = field(default_factory=dict)
     scenario: str | None = None
     paused: bool = False
@@ -43,11 +51,12 @@ class Stack:
         acmd = [py, "-m", "autopilot", "--instance", str(self.instance), "--clock", self.clock,
                 "--controller", self.controller, "--params", json.dumps(self.params)]
         RUN_DIR.mkdir(parents=True, exist_ok=True)
+        env = {**SINGLE_THREADED_MATH, **os.environ}
         for name, cmd in (("vehicle", vcmd), ("autopilot", acmd)):
             err = open(self.errfile(name), "w")
             self.procs[name] = subprocess.Popen(
                 cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL if self.quiet else None,
-                stderr=err, text=True, start_new_session=True)
+                stderr=err, text=True, start_new_session=True, env=env)
             err.close()
         self.pidfile.write_text(json.dumps({k: p.pid for k, p in self.procs.items()}))
 

@@ -135,7 +135,9 @@ DEFAULTS: dict[str, float] = {
     # vertical steep descents (40° and 45°, 5 and 6 m/s, seeds 1-6) land 13/24 (off: 16;
     # F_REV_HYST = 2.5 alone: 19, but its light rotors stayed forward and seeds 2-3 hit at
     # 4.1-4.2 m/s). The steep sweep sits at the edge of what survives and changes with any
-    # detail (0.15 s instead of 0.125 s: 12/24); the limit cycles were systematic.
+    # detail (0.15 s instead of 0.125 s: 12/24); the limit cycles were systematic. (All these
+    # sweeps were flown before the mission's references were smoothed, modes.py; the present
+    # steep sweep is in tests/integration/test_controllers.py.)
     "F_REV_HYST": 2.5,
     "F_REV_DWELL": 0.125,
     # Eq. 8's multiplier while airborne (0: the nominal Z_B, 1: the dynamic K_nn_eff of Eq. 12
@@ -410,12 +412,17 @@ class ZmpMracCascade:
         return Output(F, tel)
 
 
+#: this many consecutive steps at another step size are a new loop rate, not jitter
+RATE_CHANGE_STEPS = 200
+
+
 class CascadeController(Controller):
     """A `Controller` running one `ZmpMracCascade` configured by the class's `features`."""
 
     features: ClassVar[Features] = Features()
     airframe: ClassVar[Airframe] = NOMINAL
     _dt: float = 1e-3
+    _off_rate: int = 0          # consecutive steps away from the rate the cascade is built for
 
     def reset(self) -> None:
         self.cascade = ZmpMracCascade(self.airframe, self.params, self.features, self._dt)
@@ -424,9 +431,18 @@ class CascadeController(Controller):
         self.cascade.configure(self.params)
 
     def update(self, x: Inputs) -> Output:
-        if abs(x.dt - self._dt) > 0.05 * self._dt:   # a new loop rate (not jitter): the
-            self._dt = x.dt                          # filters are built for one step size
-            self.reset()
+        # The filters (TD, FHAN, Tustin, ETD2) are built for one step size. A new loop rate
+        # rebuilds the cascade; a late or lost sample in real time (one long step, e.g. 6 ms
+        # while a GCS switches the variant in) does not: it used to reset the flight, and a step
+        # beyond a TD's h stopped the autopilot. Integrators that can take the measured step
+        # (estimation, the yaw pre-filter, the hysteresis dwell) get x.dt.
+        if abs(x.dt - self._dt) > 0.05 * self._dt:
+            self._off_rate += 1
+            if self._off_rate >= RATE_CHANGE_STEPS:
+                self._dt, self._off_rate = x.dt, 0
+                self.reset()
+        else:
+            self._off_rate = 0
         return self.cascade.step(x)
 
 

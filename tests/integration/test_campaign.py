@@ -1,4 +1,5 @@
 """A campaign grid flown by parallel lockstep stacks into SQLite, resumable."""
+import re
 import sqlite3
 
 import pytest
@@ -34,7 +35,7 @@ def test_campaign_flies_in_parallel_and_resumes(tmp_path):
     table = report(con)
     assert "2/2 landed" in table
     lines = table.splitlines()                            # a row per seed, with the speed
-    assert "seed" in lines[0] and sum(" @ 1.0" in ln for ln in lines[1:3]) == 2, table
+    assert "seed" in lines[0] and all(re.search(r" @ (0\.9|1\.0|1\.1)$", ln) for ln in lines[1:3]), table
     again = Campaign(f, log_dir=tmp_path)
     assert again.pending(again.connect()) == []          # resumable: nothing left to fly
     assert sqlite3.connect(c.db_path).execute("SELECT COUNT(*) FROM flights").fetchone()[0] == 2

@@ -71,7 +71,8 @@ def test_ground_station_sees_telemetry_and_commands_are_acknowledged(stack):
         gs.send(d.MAVLink_param_request_list_message(1, 1))
         first = wait_for(gs, "PARAM_VALUE")
         assert first.param_count > 3
-        assert gs.set_param("PD_KP_XY", 2.5) == pytest.approx(2.5)
+        assert gs.set_param("KP_IN", 1.9) == pytest.approx(1.9)     # `proposed`'s K_p,in
+        assert gs.set_param("KP_IN", 1.7) == pytest.approx(1.7)     # back to Table 1
     finally:
         gs.close()
 

@@ -184,3 +184,31 @@ def test_disarmed_outputs_zero_thrust(name):
     x.armed = False
     out = ctl.update(x)
     assert not out.thrust.any()
+
+
+@pytest.mark.parametrize("name", VARIANTS)
+def test_a_late_sample_is_not_a_new_loop_rate(name):
+    """Real time: one long step (samples lost while a GCS switches the variant in) keeps the
+    flight going on the same cascade; only a sustained new step size rebuilds it. The long step
+    (6 ms) is beyond the attitude TD's h (5 ms), which a rebuild at that step cannot take."""
+    from dataclasses import replace
+
+    from autopilot.control.proposed import RATE_CHANGE_STEPS
+    ctl = REGISTRY[name]()
+    body = RigidBody((0.0, 0.0, 1.0))
+    ref = Reference(p=np.array([0.0, 0.0, 1.0]), yaw=0.0)
+    t = 0.0
+    for k in range(300):
+        dt = 0.006 if k == 100 else DT
+        t += dt
+        out = ctl.update(replace(body.inputs(t, ref), dt=dt))
+        body.step(out.thrust, dt)
+        if k == 99:
+            cascade = ctl.cascade
+    assert ctl.cascade is cascade and ctl._dt == DT
+    assert np.linalg.norm(body.p - ref.p) < 0.01
+    for k in range(RATE_CHANGE_STEPS):
+        t += 2 * DT
+        out = ctl.update(replace(body.inputs(t, ref), dt=2 * DT))
+        body.step(out.thrust, 2 * DT)
+    assert ctl.cascade is not cascade and ctl._dt == 2 * DT
