@@ -23,6 +23,9 @@ PX4_SUB = {"TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "LAND": 6}
 
 CRUISE_SPEED = 2.0          # [m/s] waypoint speed
 CLIMB_SPEED = 1.5           # [m/s]
+GOTO_ACCEL = 2.0            # [m/s^2] acceleration and braking of take-off and waypoint legs
+GOTO_OMEGA = 10.0           # [rad/s] their smoothing (jerk <= ~GOTO_ACCEL GOTO_OMEGA = 20 m/s^3)
+APPROACH_JERK = 20.0        # [m/s^3] the final approach's acceleration ramps in and out at this
 DEFAULT_DESCENT = 0.7       # [m/s] NAV_LAND speed unless DO_CHANGE_SPEED says otherwise
 APPROACH_ACCEL = 5.0        # [m/s^2] acceleration along the final approach
 APPROACH_HOLD_S = 2.0       # [s] at constant speed before the impact
@@ -69,6 +72,7 @@ class Modes:
         self.descent_speed = DEFAULT_DESCENT
         self._phase = ""
         self._target: np.ndarray | None = None
+        self._leg: list | None = None                      # [target, trapezoid point, speed]
         self._t_last = 0.0
         self._touchdown = False
         self._approach: dict | None = None
@@ -139,7 +143,7 @@ class Modes:
 
     def _start_landing(self, p, direction: np.ndarray, speed: float, gate) -> None:
         self._approach = {"dir": direction / np.linalg.norm(direction), "speed": speed,
-                          "v": 0.0, "p": p.copy(), "trim": 0.0}
+                          "v": 0.0, "a": 0.0, "p": p.copy(), "trim": 0.0}
         self._phase = "descend"
         self.s.landed_state = d.MAV_LANDED_STATE_LANDING
 
@@ -153,22 +157,44 @@ class Modes:
         standoff = max(1.5, speed * speed / (2 * APPROACH_ACCEL) + APPROACH_HOLD_S * speed)
         touchdown = item.p_world
         self._target = touchdown - direction * standoff
-        self._approach = {"dir": direction, "speed": speed, "v": 0.0, "p": self._target.copy(), "trim": 0.0}
+        self._approach = {"dir": direction, "speed": speed, "v": 0.0, "a": 0.0, "p": self._target.copy(), "trim": 0.0}
         self._phase = "to_gate"
 
     def _goto(self, p: np.ndarray, target: np.ndarray, v: np.ndarray, speed: float, dt: float) -> bool:
-        """Move the reference towards target at `speed`; True when the vehicle is there."""
+        """Move the reference towards target; True when the vehicle is there.
+
+        A leg is a trapezoidal profile (speed up to `speed`, GOTO_ACCEL up and down) smoothed by
+        a critically damped second-order filter (GOTO_OMEGA): the reference's velocity and
+        acceleration are continuous, its jerk bounded (~GOTO_ACCEL GOTO_OMEGA), and it does not
+        overshoot (the filter's impulse response is positive). a_ref is the filter's
+        acceleration. The reference used to jump to `speed` and stop dead at the target: a 5 cm
+        hop to the approach gate was a +2 m/s velocity step for 25 ms and a step back, the inner
+        loop's z row (~80 1/s on ė_z) slammed u1 from the ceiling to the floor, and with a
+        CoM-offset draw the light rotors sat at idle and the attitude went into a saturated
+        limit cycle (README flight, `proposed`, seed 1: impact at 3.4 m/s for 1 m/s)."""
         r = self.ref
-        delta = target - r.p
+        leg = self._leg
+        if leg is None or leg[0] is not target:            # a new leg starts from the reference
+            leg = self._leg = [target, r.p.copy(), 0.0]
+        _, q, u = leg                                      # the trapezoid's point and speed
+        delta = target - q
         dist = float(np.linalg.norm(delta))
-        step = speed * dt
-        if dist > step:
-            r.v = delta / dist * speed
-            r.p = r.p + r.v * dt
+        u = min(speed, u + GOTO_ACCEL * dt, math.sqrt(2.0 * GOTO_ACCEL * dist))
+        if dist > u * dt and dist > 1e-9:
+            q = q + delta * (u * dt / dist)
         else:
-            r.p, r.v = target.copy(), np.zeros(3)
+            q, u = target, 0.0
+        leg[1], leg[2] = q, u
+        w = GOTO_OMEGA
+        acc = w * w * (q - r.p) - 2.0 * w * r.v
+        r.v = r.v + acc * dt
+        r.p = r.p + r.v * dt
+        r.a = acc
+        if (u == 0.0 and float(np.linalg.norm(target - r.p)) < 1e-3
+                and float(np.linalg.norm(r.v)) < 1e-2):
+            r.p, r.v, r.a = target.copy(), np.zeros(3), np.zeros(3)
         return (float(np.linalg.norm(target - p)) < ACCEPT_RADIUS
-                and float(np.linalg.norm(v)) < SETTLE_SPEED and dist <= step)
+                and float(np.linalg.norm(v)) < SETTLE_SPEED and not r.v.any())
 
     # -- one cycle ----------------------------------------------------------------------------
     def update(self, t: float, p: np.ndarray, v: np.ndarray, switches: int) -> Reference:
@@ -201,7 +227,16 @@ class Modes:
                 s.landed_state = d.MAV_LANDED_STATE_LANDING
         elif ph == "descend":
             a = self._approach
-            a["v"] = min(a["speed"], a["v"] + APPROACH_ACCEL * dt)
+            # jerk-limited ramp to the approach speed: a <= APPROACH_ACCEL, |ȧ| <= APPROACH_JERK,
+            # a brought back to zero as v reaches the speed (time-optimal: a = √(2 J (v* - v)),
+            # here its discrete form: n steps of J dt down from a = n J dt gain a (a + J dt)/2J)
+            gap = a["speed"] - a["v"]
+            jd = APPROACH_JERK * dt
+            a_goal = min(APPROACH_ACCEL,
+                         0.5 * (math.sqrt(jd * jd + 8.0 * APPROACH_JERK * max(gap, 0.0)) - jd))
+            acc = a["a"] + max(-APPROACH_JERK * dt, min(APPROACH_JERK * dt, a_goal - a["a"]))
+            a["v"] = min(a["speed"], a["v"] + acc * dt)
+            a["a"] = acc if a["v"] < a["speed"] else 0.0
             lead = float((a["p"] - p) @ a["dir"])
             leash = APPROACH_LEAD_M + APPROACH_LEAD_S * a["speed"]
             v_along = float(v @ a["dir"])                   # the vehicle's speed along the line
@@ -223,8 +258,7 @@ class Modes:
                 v_cmd = min(v_cmd, max(0.0, v_along))
             a["p"] = a["p"] + a["dir"] * v_cmd * dt
             self.ref.p, self.ref.v = a["p"].copy(), a["dir"] * v_cmd
-            self.ref.a = (a["dir"] * APPROACH_ACCEL if a["v"] < a["speed"] and not leashed
-                          else np.zeros(3))
+            self.ref.a = a["dir"] * a["a"] if not leashed else np.zeros(3)
             self.ref.landing = True
             if switches:
                 self._phase = "touchdown"

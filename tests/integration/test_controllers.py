@@ -6,10 +6,11 @@ tests (~2 min). Lockstep flights are deterministic for a seed; the figures measu
 tests were written:
 
 * hover above the platform with a 0.1 m CoM offset ([plant] com_offset = [0.1, 0, -0.03],
-  seed 3, 6 s hold): RMS of truth p - control p_ref over the last 4 s of the hold 52.6 mm
-  (`proposed`) vs 59.3 mm (`no_nn`), ratio 0.89. Both are a steady x offset: the attitude loop
-  has no integral, so the offset's ~1 N m is held by a ~4° attitude error whose thrust tilt the
-  position loop holds with ~5 cm. The network does not learn it, and no learning rate makes it:
+  seed 3, 6 s hold): RMS of truth p - control p_ref over the last 4 s of the hold 50.7 mm
+  (`proposed`) vs 57.7 mm (`no_nn`), ratio 0.88 (before the mission's references were
+  smoothed, modes.py: 52.6 vs 59.3 mm, the figures of the experiments below). Both are a
+  steady x offset: the attitude loop has no integral, so the offset's ~1 N m is held by a ~4°
+  attitude error whose thrust tilt the position loop holds with ~5 cm. The network does not learn it, and no learning rate makes it:
   Eq. 17's forcing is weighted by M̂_x (Î ≈ 0.01 kg m² on the attitude rows) and its leakage
   κ‖r̄_c‖ŴΓ_W is not, so the equilibrium Ŵ = Φ (M̂_x r̄_c)ᵀ / (κ‖r̄_c‖) does not depend on Γ_W
   and its output ‖Ŵᵀ Φ‖ ≲ ΣΦ² Î / κ with κ = ĉ1/Z_B ≈ (γ/σ_c1) ‖r̄_c‖ / Z_B stays a few rad/s²
@@ -25,26 +26,22 @@ tests were written:
   Eq. 11's robust gain until roll limit-cycles, ĉ1 and so κ rise and the output collapses (15 s
   hold: 50.4 vs 58.4 mm, 0.86). A larger V̂(0) (NN_V_INIT 0.3-1.0) gives 34-37 mm, through the
   robust gain alone (network output ~1 rad/s²) and with the same roll limit cycle.
-* m̂ after take-off against the drawn mass: -1.2 % (`proposed`), -1.6 % (`no_nn`).
-* steep incline (vertical approach, high friction; `gcs campaign` sweeps of 40° and 45°,
-  5 and 6 m/s, seeds 1-6, 24 flights per controller, impact speeds as measured). `proposed`
-  flies here with the paper's plain bidirectional allocation on its final approach
-  (F_IDLE_LAND = f_min, F_REV_HYST = F_REV_DWELL = 0). At 40°, 5 m/s, seed 3 `baseline` hits
-  at 5.2 m/s, its unconditional reverse thrust slams the vehicle onto the slope and it rotates
-  over its downhill legs (tilt > 120°, just short of the platform's edge: the paper's failure
-  mode), while `proposed` hits at 4.9 m/s and lands. That is the case kept here. Over the
-  sweep, in that configuration, `baseline` lands 14/24, `proposed` 16/24: `proposed` lands
-  where `baseline` fails in three cases (this one, 45°/6 m/s seeds 2 and 6, at 5.7 against
-  6.0-6.1 m/s), `baseline` where `proposed` fails in one (45°/5 m/s seed 6), both fail in
-  seven (at 45°/6 m/s mostly slides over the 3 m platform's edge). With `proposed`'s default
-  spin-direction hysteresis (F_REV_HYST = 2.5 N, F_REV_DWELL = 0.125 s, which stops the
-  limit cycles of rotors wanted near zero thrust in gentle and normal approaches, see
-  proposed.py) it lands 13/24 and tilts in this case: the sweep sits at the edge of what
-  survives and moves with any detail of the final approach. With a forward idle on the
-  approach the larger CoM-offset draws cannot descend fast (seeds 2-3 hit 0.8-1.9 m/s short,
-  in seeds 5-6 six flights climbed away and never touched down). Before the approach
-  reference was leashed (modes.py) its reference ran up to 16 m ahead and the inner loop's
-  z row reached -3600 m/s².
+* m̂ after take-off against the drawn mass: +1.0 % (`proposed`), +0.3 % (`no_nn`).
+* steep incline (vertical approach, high friction; a `gcs campaign` sweep of 40° and 45°, 5 and
+  6 m/s, seeds 1-6, 24 flights per controller, defaults, impact speeds as measured): at 45°,
+  5 m/s, seed 3 `baseline` hits at 5.2 m/s, its unconditional reverse thrust slams the vehicle
+  onto the slope and it rotates over its downhill legs (tilt > 120°: the paper's failure mode),
+  while `proposed` hits at 5.0 m/s and lands. That is the case kept here. Over the sweep
+  `baseline` lands 15/24, `proposed` 16/24: `proposed` lands where `baseline` tips in three
+  cases (this one, 40°/6 m/s seeds 3 and 4: at 5.2 and 5.9 against 6.0 m/s), `baseline` where
+  `proposed` tips in two (40°/5 m/s seed 3, 40°/6 m/s seed 5), both fail in six (45°/6 m/s
+  but seed 5, and 45°/5 m/s seed 2). The sweep sits at the edge of what survives: before the
+  mission's references were smoothed (modes.py: jerk-limited approach ramp, smoothed legs) it
+  gave 14/24 and 13/24 with different cases, and the case kept then (40°, 5 m/s, seed 3, with
+  the hysteresis off) now lands with `baseline`. With a forward idle on the approach the
+  larger CoM-offset draws cannot descend fast (proposed.py, F_IDLE_LAND). Before the approach
+  reference was leashed (modes.py) its reference ran up to 16 m ahead and the inner loop's z
+  row reached -3600 m/s².
 """
 from __future__ import annotations
 
@@ -66,11 +63,9 @@ HOLD_S = 6.0
 SETTLED_S = 4.0              # the last seconds of the hold that count as settled
 COM_OFFSET = [0.1, 0.0, -0.03]
 
-# the steep case: `baseline` tips over, `proposed` lands (see the module docstring); `proposed`
-# with the paper's plain bidirectional allocation on the final approach (no spin-direction
-# hysteresis)
-STEEP = {"incline_deg": 40.0, "impact_speed": 5.0, "seed": 3}
-STEEP_PARAMS = {"proposed": {"F_REV_HYST": 0.0, "F_REV_DWELL": 0.0}, "baseline": {}}
+# the steep case: `baseline` tips over, `proposed` lands (see the module docstring); both with
+# their defaults
+STEEP = {"incline_deg": 45.0, "impact_speed": 5.0, "seed": 3}
 
 
 def scenario(variant: str, **sections) -> dict:
@@ -147,8 +142,7 @@ def hover(tmp_path_factory):
 
 def steep_scenario(variant: str, case: dict) -> dict:
     return scenario(variant, world={"incline_deg": case["incline_deg"]},
-                    mission={"impact_speed": case["impact_speed"]}, seed=case["seed"],
-                    controller={"variant": variant, "params": STEEP_PARAMS[variant]})
+                    mission={"impact_speed": case["impact_speed"]}, seed=case["seed"])
 
 
 def impact_speed(r) -> float:

@@ -2,6 +2,8 @@
 from running away from a vehicle that cannot follow (modes.py)."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -36,18 +38,63 @@ def fly(mo, gate, seconds, follow: bool):
     return lead
 
 
+def ramp_time(speed: float) -> float:
+    """Duration of the jerk-limited ramp to `speed` (APPROACH_JERK, APPROACH_ACCEL): two jerk
+    phases and, if the speed needs it, one at full acceleration."""
+    J, A = m.APPROACH_JERK, m.APPROACH_ACCEL
+    return 2.0 * math.sqrt(speed / J) if speed <= A * A / J else speed / A + A / J
+
+
 @pytest.mark.parametrize("speed", [1.0, 3.0, 6.0])
 def test_reference_follows_the_speed_profile_for_a_tracking_vehicle(speed):
     mo, gate = approach(speed)
-    fly(mo, gate, speed / m.APPROACH_ACCEL + 0.5, follow=True)
+    a_dir = mo._approach["dir"]
+    T = ramp_time(speed)
+    p, acc = gate.copy(), []
+    for k in range(int((T + 0.5) / DT)):
+        ref = mo.update((k + 1) * DT, p, np.zeros(3) if k == 0 else ref.v.copy(), 0)
+        p = ref.p.copy()
+        acc.append(float(ref.a @ a_dir))
     a = mo._approach
     assert a["v"] == pytest.approx(speed)
     assert a["trim"] == pytest.approx(0.0, abs=1e-4)         # a tracking vehicle needs none
     assert np.linalg.norm(mo.ref.v) == pytest.approx(speed, rel=1e-4)
-    # distance covered: the 5 m/s² ramp, then constant speed
-    t_ramp = speed / m.APPROACH_ACCEL
-    expected = 0.5 * m.APPROACH_ACCEL * t_ramp ** 2 + speed * 0.5
-    assert float((mo.ref.p - gate) @ a["dir"]) == pytest.approx(expected, abs=speed * 2 * DT)
+    # the acceleration ramps in and out: bounded, jerk-limited, zero once at speed
+    acc = np.array(acc)
+    assert acc.max() <= m.APPROACH_ACCEL + 1e-9 and acc.min() >= 0.0
+    assert np.abs(np.diff(acc)).max() <= 2 * m.APPROACH_JERK * DT + 1e-9   # (the last: within
+    assert acc[0] <= m.APPROACH_JERK * DT + 1e-9 and acc[-1] == 0.0   # one step's rounding)
+    # distance covered: the S-curve's (symmetric about its middle: mean speed v/2), then
+    # constant speed
+    expected = speed * T / 2 + speed * 0.5
+    assert float((mo.ref.p - gate) @ a["dir"]) == pytest.approx(expected, abs=0.01 * speed)
+
+
+@pytest.mark.parametrize("dist", [0.05, 0.5, 3.0])
+def test_a_leg_is_smooth_and_stops_at_its_target(dist):
+    """_goto: a trapezoid (GOTO_ACCEL, CRUISE_SPEED) smoothed by a critically damped filter:
+    continuous velocity and acceleration, bounded jerk, no overshoot, at rest on the target."""
+    mo = m.Modes()
+    mo.arm(True, np.zeros(3))
+    target = np.array([dist, 0.0, 0.0])
+    p = v = np.zeros(3)
+    xs, vs, accs = [], [], []
+    done = False
+    for k in range(int(10.0 / DT)):
+        done = mo._goto(p, target, v, m.CRUISE_SPEED, DT)
+        r = mo.ref
+        p, v = r.p.copy(), r.v.copy()                     # a vehicle that tracks exactly
+        xs.append(r.p[0]), vs.append(r.v[0]), accs.append(r.a[0])
+        if done:
+            break
+    assert done and np.array_equal(mo.ref.p, target) and not mo.ref.v.any()
+    xs, vs, accs = map(np.array, (xs, vs, accs))
+    assert xs.max() <= dist + 1e-12 and vs.min() >= -1e-12           # no overshoot, no reversal
+    assert vs.max() <= m.CRUISE_SPEED and np.abs(accs).max() <= m.GOTO_ACCEL * 1.05
+    jerk = np.abs(np.diff(accs[:-1])) / DT                              # (the last step snaps)
+    assert jerk.max() <= 1.05 * m.GOTO_ACCEL * m.GOTO_OMEGA
+    print(f"\n{dist} m: {len(xs) * DT:.2f} s, peak speed {vs.max():.2f} m/s, "
+          f"peak |a| {np.abs(accs).max():.2f} m/s², peak jerk {jerk.max():.1f} m/s³")
 
 
 @pytest.mark.parametrize("speed", [1.0, 3.0, 6.0])
