@@ -158,6 +158,7 @@ def offline_autopilot(pkg, variant: str, flight: dict):
     ap.t, ap.t_us_last = 0.0, -1
     ap.cycle_hist = {ph: np.zeros(L.CYCLE_HIST_US, dtype=np.int64) for ph in PHASES}
     ap.cycles, ap._period, ap.missed, ap._stats_next = 0, [], 0, math.inf
+    ap._answers = {}                                      # (checkouts since the re-send cache)
     m = ap.modes
     m.s.mission = [pkg.modes.Item(int(r[0]), tuple(r[1:5]), r[5], r[6], r[7]) for r in flight["mission"].tolist()]
     m.arm(True, flight["home"].copy())
