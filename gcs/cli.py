@@ -106,7 +106,19 @@ def show_report(a) -> int:
     if not Path(a.db).exists():
         print(f"gcs: no such campaign database {a.db}", file=sys.stderr)
         return 2
-    print(report(sqlite3.connect(a.db)))
+    con = sqlite3.connect(a.db)
+    print(report(con))
+    if a.svg:
+        from .heatmap import heatmap_svg
+        try:
+            Path(a.svg).write_text(heatmap_svg(con))
+        except ValueError as e:
+            print(f"gcs: no heatmap: {e}", file=sys.stderr)
+            return 2
+        except OSError as e:
+            print(f"gcs: cannot write {a.svg}: {e.strerror}", file=sys.stderr)
+            return 2
+        print(f"gcs: heatmaps in {a.svg}")
     return 0
 
 
@@ -136,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     cp.add_argument("--log-dir", default="logs")
     rp = sub.add_parser("report", help="print a campaign database's results table")
     rp.add_argument("db")
+    rp.add_argument("--svg", metavar="FILE", help="also draw its cumulative-penalty heatmaps "
+                    "(incline x impact speed, a panel per controller) into FILE")
     a = ap.parse_args(argv)
     return {"land": land, "score": score, "campaign": campaign, "report": show_report}[a.cmd](a)
 
