@@ -104,7 +104,9 @@ class Vehicle:
         self._ended = False
         self.model = VehicleModel(scenario, DT)
         self.world = self.model.world
-        self.delay = DelayLine(scenario["link"]["esc_delay_ms"] * 1e-3)
+        ln = scenario["link"]
+        self.delay = DelayLine(ln["esc_delay_ms"] * 1e-3, ln["esc_jitter_ms"] * 1e-3,
+                               ln["actuator_loss"], int(scenario["seed"]))
         self._lead = int(self.delay.delay / DT + 1e-9)    # samples the vehicle may run ahead
         self._outstanding: dict[int, bytes] = {}           # lockstep samples awaiting an answer
         self.judge = Judge(Rules.from_episode(scenario["episode"]))

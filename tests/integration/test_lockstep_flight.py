@@ -71,6 +71,18 @@ def test_same_seed_gives_identical_recorded_payloads(two_flights):
         assert a[topic] == b[topic], f"{topic} differs between two runs with the same seed"
 
 
+def test_a_jittery_lossy_actuator_link_flies_and_stays_deterministic(two_flights, tmp_path):
+    """[link] esc_jitter_ms and actuator_loss (latency experiments): 2-6 ms per command and a
+    fifth of the commands lost; the flight still lands, differs from the clean one, and two
+    runs of it are bit-identical."""
+    sc = scenario(link={"esc_jitter_ms": 4.0, "actuator_loss": 0.2})
+    runs = [Flight(sc, log_dir=tmp_path, log_name=f"jit{i}.mcap", verbose=False).run() for i in (1, 2)]
+    assert runs[0].outcome.success, runs[0].outcome
+    a, b = payloads(runs[0].log), payloads(runs[1].log)
+    assert a["vehicle/truth"] == b["vehicle/truth"] and runs[0].J == runs[1].J
+    assert a["vehicle/truth"] != payloads(two_flights[0].log)["vehicle/truth"]
+
+
 def test_log_has_channels_schemas_and_metadata(two_flights):
     with open(two_flights[0].log, "rb") as f:
         r = make_reader(f)

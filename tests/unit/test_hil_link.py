@@ -2,6 +2,7 @@
 import time
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -101,6 +102,42 @@ def test_delay_line_holds_each_command_exactly_its_delay():
     assert line.pop_due(0.003) == "b"
     line.push(0.004, "c"), line.push(0.005, "d")
     assert line.pop_due(0.010) == "d" and len(line) == 0      # the newest due one wins
+
+
+def test_delay_line_jitter_and_loss_are_seeded_per_sample_and_in_range():
+    """Jitter: every command is due within [τ_d, τ_d + jitter] of its sample time; loss: the
+    fraction lost matches the rate; both depend only on (seed, sample time), not on the order
+    the commands arrive in."""
+    n, tau, jit, loss = 20000, 0.002, 0.003, 0.1
+    ts = [k * 1e-3 for k in range(n)]
+
+    def dues(order, seed=7):
+        line = DelayLine(tau, jit, loss, seed)
+        for t in order:
+            line.push(t, t)
+        return line, {v: due for due, _, v in line._due}
+
+    line, a = dues(ts)
+    _, b = dues(list(reversed(ts)))
+    assert a == b                                           # arrival order does not matter
+    extra = np.array([a[t] - t - tau for t in a])
+    assert extra.min() >= 0.0 and extra.max() <= jit
+    assert abs(extra.mean() - jit / 2) < 0.05 * jit         # uniform: mean jit/2
+    assert line.lost + len(a) == n
+    assert abs(line.lost / n - loss) < 0.01
+    _, c = dues(ts, seed=8)
+    assert set(c) != set(a)                                 # another seed, other losses
+    # a reordered pair: a later command that comes due first is superseded by the older one
+    line = DelayLine(0.002, 0.0)
+    line._due = [(0.0040, 2, "newer"), (0.0045, 1, "older")]
+    assert line.pop_due(0.005) == "older"
+
+
+def test_link_keys_are_validated():
+    from landing_contract.scenario import ScenarioError, defaults, merge, validate
+    for bad in ({"actuator_loss": 1.0}, {"esc_jitter_ms": -1.0}):
+        with pytest.raises(ScenarioError, match="link"):
+            validate(merge(defaults(), {"link": bad}))
 
 
 def test_autopilot_decoder_gives_the_assemblers_samples_bit_for_bit():

@@ -58,3 +58,14 @@ def test_campaign_axis_on_a_parameter_keeps_the_scenarios_parameters():
                                        {"controller.params.PHI_MAX": 0.8}]
     assert [s["controller"]["params"] for _, s in flights] == [
         {"TD_ATT_R": 50.0, "PHI_MAX": 0.6}, {"TD_ATT_R": 50.0, "PHI_MAX": 0.8}]
+
+
+def test_every_shipped_scenario_file_loads_and_expands():
+    from pathlib import Path
+
+    from gcs.campaign import expand
+    files = sorted((Path(__file__).parents[2] / "scenarios").glob("*.toml"))
+    assert len(files) >= 7
+    for f in files:
+        flights = expand(load(f), str(f))
+        assert flights, f
