@@ -14,6 +14,7 @@ lockstep stack still shows as alive.
 from __future__ import annotations
 
 import math
+import struct
 import time
 from typing import Callable
 
@@ -285,6 +286,14 @@ class GcsLink:
         self.link.close()
 
 
+def _float32(x: float) -> float:
+    """x as MAVLink's REAL32 carries it."""
+    try:
+        return struct.unpack("<f", struct.pack("<f", x))[0]
+    except OverflowError:
+        return math.copysign(math.inf, x)
+
+
 class ParamTable:
     """The autopilot's parameters: CTRL_VARIANT plus the active controller's gains."""
 
@@ -317,8 +326,14 @@ class ParamTable:
                 return False, f"CTRL_VARIANT must be 0..{len(self.variants) - 1}"
             self._switch(self.variants[i])
             return True, ""
+        ctl = self._get()
+        if name in ctl.params and _float32(ctl.params[name]) == value:
+            # MAVLink carries REAL32: a value read back (or a default written out in a scenario)
+            # and set again is the float32 image of the one in force; keep that one, so a flight
+            # with a default set explicitly is bit-identical to one without
+            return True, ""
         try:
-            self._get().set_param(name, value)
+            ctl.set_param(name, value)
             return True, ""
         except KeyError:
             return False, f"no parameter {name}"

@@ -71,6 +71,17 @@ def test_same_seed_gives_identical_recorded_payloads(two_flights):
         assert a[topic] == b[topic], f"{topic} differs between two runs with the same seed"
 
 
+def test_defaults_set_explicitly_fly_the_same_flight(two_flights, tmp_path):
+    """Every parameter of the controller written out in the scenario at its default (the stack
+    sets them over MAVLink, as float32): the same flight, bit for bit."""
+    from autopilot.control import load_variants
+    defaults_ = dict(load_variants()["baseline"].defaults)
+    r = Flight(scenario(controller={"variant": "baseline", "params": defaults_}), log_dir=tmp_path,
+               log_name="explicit.mcap", verbose=False).run()
+    assert payloads(r.log)["vehicle/truth"] == payloads(two_flights[0].log)["vehicle/truth"]
+    assert r.J == two_flights[0].J
+
+
 def test_a_jittery_lossy_actuator_link_flies_and_stays_deterministic(two_flights, tmp_path):
     """[link] esc_jitter_ms and actuator_loss (latency experiments): 2-6 ms per command and a
     fifth of the commands lost; the flight still lands, differs from the clean one, and two

@@ -212,3 +212,21 @@ def test_a_late_sample_is_not_a_new_loop_rate(name):
         out = ctl.update(replace(body.inputs(t, ref), dt=2 * DT))
         body.step(out.thrust, 2 * DT)
     assert ctl.cascade is not cascade and ctl._dt == 2 * DT
+
+
+def test_setting_a_parameter_to_its_float32_image_keeps_it():
+    """MAVLink carries parameters as REAL32: a default read back and set again (or written out
+    in a scenario) must leave the full-precision value in force; another value is taken as sent."""
+    import struct
+
+    from autopilot.gcs_link import ParamTable
+    ctl = REGISTRY["proposed"]()
+    table = ParamTable(["proposed"], lambda: ctl, lambda v: None)
+    f32 = struct.unpack("<f", struct.pack("<f", -3.3))[0]
+    assert f32 != -3.3 and ctl.params["F_IDLE_LAND"] == -3.3
+    assert table.set("F_IDLE_LAND", f32, armed=False) == (True, "")
+    assert ctl.params["F_IDLE_LAND"] == -3.3
+    other = struct.unpack("<f", struct.pack("<f", -3.2))[0]
+    assert table.set("F_IDLE_LAND", other, armed=False) == (True, "")
+    assert ctl.params["F_IDLE_LAND"] == other
+    assert table.set("NO_SUCH", 1.0, armed=False)[0] is False
