@@ -201,6 +201,7 @@ class HilClient:
         self.encoder = ActuatorEncoder(self.link.mav)
         self.started = self.last_rx = time.monotonic()
         self.seen = False
+        self.resent = 0                           # answers sent again to re-sent samples
         self._last_hb = 0.0
 
     def poll(self) -> list:
@@ -239,7 +240,7 @@ class HilClient:
 
     def resend(self, frame: bytes) -> None:
         self.link.send_raw(frame, self.vehicle)
-        self.link.frames_out += 1
+        self.resent += 1
 
     def keepalive(self) -> None:
         """While idle (paused lockstep, start-up) say we are here, 5 times a second."""

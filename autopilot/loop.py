@@ -154,7 +154,7 @@ class Autopilot:
         per = np.array(self._period[-1000:]) if self._period else np.zeros(1)
         stats = {
             "side": "autopilot", "sent": self.hil.link.frames_out, "received": self.hil.link.frames_in,
-            "resent": 0, "period_us_p50": float(np.percentile(per, 50)),
+            "resent": self.hil.resent, "period_us_p50": float(np.percentile(per, 50)),
             "period_us_p99": float(np.percentile(per, 99)), "missed_deadlines": self.missed,
             "cycles": int(self.cycles), "controller": self.controller.name,
             "cycle_us_p50": self._cycle_percentile(50), "cycle_us_p99": self._cycle_percentile(99)}

@@ -234,7 +234,7 @@ class Modes:
             jd = APPROACH_JERK * dt
             a_goal = min(APPROACH_ACCEL,
                          0.5 * (math.sqrt(jd * jd + 8.0 * APPROACH_JERK * max(gap, 0.0)) - jd))
-            acc = a["a"] + max(-APPROACH_JERK * dt, min(APPROACH_JERK * dt, a_goal - a["a"]))
+            acc = a["a"] + max(-jd, min(jd, a_goal - a["a"]))
             a["v"] = min(a["speed"], a["v"] + acc * dt)
             a["a"] = acc if a["v"] < a["speed"] else 0.0
             lead = float((a["p"] - p) @ a["dir"])

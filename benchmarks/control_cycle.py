@@ -122,7 +122,7 @@ class _Link:
         return b"".join(m.pack(self.mav) for m in msgs)
 
     def send_raw(self, data, addr) -> None:
-        pass
+        self.frames_out += 1
 
 
 class _Gcs:

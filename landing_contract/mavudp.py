@@ -54,6 +54,7 @@ class MavUdp:
             self.sock.sendto(data, addr)
         except (ConnectionRefusedError, BlockingIOError):
             pass
+        self.frames_out += 1
 
     def wait(self, timeout: float) -> bool:
         r, _, _ = select.select([self.sock], [], [], max(timeout, 0.0))

@@ -101,7 +101,8 @@ DEFAULTS: dict[str, float] = {
     "NN_V_INIT": 0.1,          # ours: V̂(0) uniform in ±NN_V_INIT (seeded)
     "ALPHA_MRAC": 28.0,        # α_mrac: contact learning boost (Remark 1, Table 1)
     "KAPPA_STATIC": 0.1,       # ours: static e-modification κ of the conventional MRAC
-    "NN_LEAK_MX": 0.0,         # ours: 1 = Eq. 17's leakage weighted by M̂_x's diagonal like its forcing
+    "NN_LEAK_MX": 0.0,         # ours: 1 = Eq. 17's leakage weighted by M̂_x's diagonal, as its
+                               # forcing is (see the docstring)
     # Reading of Eq. 15's u_nn3 (see the module docstring): 1 = the whole third row of u_base
     # (Eq. 13), the literal "third element of u_base" (default); 0 = the network's z output
     # (P Ŵᵀ Φ)_3 alone.
@@ -109,7 +110,8 @@ DEFAULTS: dict[str, float] = {
 }
 #: the parameters that only the network uses (a variant without it leaves them out)
 NN_KEYS = ("GAMMA_C1", "SIGMA_C1", "C1_MAX", "GAMMA_W_SCALE", "GAMMA_W_XY", "GAMMA_W_Z",
-           "GAMMA_W_RP", "GAMMA_W_YAW", "GAMMA_V", "NN_V_INIT", "ALPHA_MRAC", "KAPPA_STATIC", "NN_LEAK_MX")
+           "GAMMA_W_RP", "GAMMA_W_YAW", "GAMMA_V", "NN_V_INIT", "ALPHA_MRAC", "KAPPA_STATIC",
+           "NN_LEAK_MX")
 #: the parameters of Eq. 12 beyond Z_B
 DYNAMIC_GAIN_KEYS = ("K_SAFE", "ETA_S", "K_S")
 

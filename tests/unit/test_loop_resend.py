@@ -34,7 +34,7 @@ def test_a_resent_sample_gets_its_answer_again_and_the_flight_goes_on():
             ap.cycle(sample(t0 + 1000 * k))
         answers = list(sent)
         ap.cycle(sample(t0 + 1000))                  # re-sent by the vehicle: answered again
-        assert sent[-1] == answers[1] and len(sent) == 4
+        assert sent[-1] == answers[1] and len(sent) == 4 and ap.hil.resent == 1
         assert ap.modes.s.armed and ap.t_us_last == t0 + 2000
         ap.cycle(sample(t0 + 3000))                  # and the flight goes on
         assert len(sent) == 5 and ap.modes.s.armed
