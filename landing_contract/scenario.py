@@ -8,7 +8,8 @@ its `reset` query and what the recorder stores in the log's metadata.
     [mission]    approach ("vertical" | "normal"), impact_speed [m/s], altitude, gate_height
     [controller] variant, params (table of name = value)
     [link]       esc_delay_ms, esc_jitter_ms (uniform extra delay per command), actuator_loss
-                 (probability a command is lost; the ESC holds the last one)
+                 (probability a command is lost; the ESC holds the last one); sensor_delay_ms,
+                 sensor_jitter_ms, sensor_loss: the same on the sensor path (sitl/link.py)
     [episode]    horizon_s, settle_speed, settle_rate, settle_hold_s
     [plant]      airframe overrides (table), perturb (bool), effects (table of name = bool),
                  com_offset [x, y, z] (fixes the CoM offset instead of drawing it),
@@ -50,6 +51,9 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "esc_delay_ms": (float, 2.0),
         "esc_jitter_ms": (float, 0.0),
         "actuator_loss": (float, 0.0),
+        "sensor_delay_ms": (float, 0.0),     # on top of the IMU's own 2 ms (sitl/sensors.py)
+        "sensor_jitter_ms": (float, 0.0),
+        "sensor_loss": (float, 0.0),
     },
     "episode": {
         "horizon_s": (float, 30.0),          # §3.1.1: stabilise within 30 s after impact
@@ -182,12 +186,13 @@ def validate(s: dict, where: str = "scenario") -> None:
     if not 0.0 < m["impact_speed"] <= 10.0:
         raise ScenarioError(f"{where}: 'mission.impact_speed' must be in (0, 10] m/s")
     ln = s["link"]
-    if not (0.0 <= ln["esc_delay_ms"] <= 100.0 and 0.0 <= ln["esc_jitter_ms"] <= 100.0):
-        raise ScenarioError(f"{where}: 'link.esc_delay_ms' and 'link.esc_jitter_ms' must be in"
-                            f" [0, 100] ms")
-    if not 0.0 <= ln["actuator_loss"] < 1.0:
-        raise ScenarioError(f"{where}: 'link.actuator_loss' must be a probability in [0, 1),"
-                            f" not {ln['actuator_loss']}")
+    for key in ("esc_delay_ms", "esc_jitter_ms", "sensor_delay_ms", "sensor_jitter_ms"):
+        if not 0.0 <= ln[key] <= 100.0:
+            raise ScenarioError(f"{where}: 'link.{key}' must be in [0, 100] ms, not {ln[key]}")
+    for key in ("actuator_loss", "sensor_loss"):
+        if not 0.0 <= ln[key] < 1.0:
+            raise ScenarioError(f"{where}: 'link.{key}' must be a probability in [0, 1),"
+                                f" not {ln[key]}")
 
 
 def load(path: str | Path) -> dict:

@@ -1,12 +1,20 @@
-"""The vehicle's end of the HIL link: the delay line on the actuator path, liveness of the peer.
+"""The vehicle's end of the HIL link: the delay lines of the actuator and sensor paths.
 
 The ESC transport delay (Table 1: τ_d = 2 ms) is emulated on the wire, in simulation time: a
-command computed from the sensor sample of time t is applied from t + τ_d on. In real time the
-same line runs on arrival times. For latency experiments the line adds a jitter (each command a
-further uniform [0, jitter] delay, so commands may overtake each other as on a real bus) and a
-loss rate (a lost command is never applied: the ESC holds the last one). Both draws are a hash
-of (seed, sample time), not a stream, so a lockstep flight is the same whatever order the
-answers arrive in.
+command answering the sensor sample delivered at time t is applied from t + τ_d on. In real
+time the same line runs on arrival times. For latency experiments the line adds a jitter (each
+command a further uniform [0, jitter] delay, so commands may overtake each other as on a real
+bus) and a loss rate (a lost command is never applied: the ESC holds the last one).
+
+The sensor path has a line of its own (off by default: the IMU's 2 ms transport delay is part
+of the sensor model, sitl/sensors.py): a sample sensed at t is delivered to the autopilot at
+t + delay + jitter, or never. A sample overtaken by a newer one is dropped on delivery, as an
+autopilot drops IMU samples whose time stamp goes backwards, so the autopilot sees a stream of
+increasing time stamps with gaps. Its commands then answer a stale sample, and τ_d runs from
+the delivery.
+
+Every draw is a hash of (seed, sample time, path), not a stream, so a lockstep flight is the
+same whatever order the datagrams arrive in.
 """
 from __future__ import annotations
 
@@ -33,16 +41,17 @@ class DelayLine:
     jitter: float = 0.0                          # extra delay, uniform in [0, jitter]
     loss: float = 0.0                            # probability that a command is lost
     seed: int = 0
+    salt: int = 0                                # tells the paths' draws apart
     _due: list = field(default_factory=list)     # sorted (due_time, order, value)
     _n: int = 0
     lost: int = 0
 
     def push(self, t_sent: float, value) -> None:
         key = round(t_sent * 1e6)
-        if self.loss > 0.0 and unit_hash(self.seed, key, 1) < self.loss:
+        if self.loss > 0.0 and unit_hash(self.seed, key, self.salt + 1) < self.loss:
             self.lost += 1
             return
-        extra = self.jitter * unit_hash(self.seed, key, 2) if self.jitter > 0.0 else 0.0
+        extra = self.jitter * unit_hash(self.seed, key, self.salt + 2) if self.jitter > 0.0 else 0.0
         self._n += 1
         bisect.insort(self._due, (t_sent + self.delay + extra, self._n, value))
 
@@ -53,5 +62,50 @@ class DelayLine:
             out = self._due.pop(0)[2]
         return out
 
+    def pop_all_due(self, now: float, eps: float = 1e-9) -> list:
+        """Every value whose due time has come, in the order they fall due."""
+        due = self._due
+        n = 0
+        while n < len(due) and due[n][0] <= now + eps:
+            n += 1
+        out = [v for _t, _n, v in due[:n]]
+        del due[:n]
+        return out
+
     def __len__(self) -> int:
         return len(self._due)
+
+
+class SensorPath:
+    """The sensor path's line: samples in as sensed, out as delivered (overtaken ones dropped)."""
+
+    def __init__(self, delay: float = 0.0, jitter: float = 0.0, loss: float = 0.0, seed: int = 0):
+        self.line = DelayLine(delay, jitter, loss, seed, salt=2)
+        self.direct = delay == 0.0 and jitter == 0.0 and loss == 0.0
+        self.last_us = -1
+        self.delivered = 0
+        self.overtaken = 0                   # arrived after a newer sample: dropped
+
+    @property
+    def lost(self) -> int:
+        return self.line.lost
+
+    def deliver(self, t_us: int, frame: bytes, now: float) -> list[tuple[int, bytes]]:
+        """Put the sample of t_us on the line; the (t_us, frame) delivered at `now`, oldest first."""
+        if self.direct:
+            self.delivered += 1
+            return [(t_us, frame)]
+        self.line.push(t_us * 1e-6, (t_us, frame))
+        out = []
+        for tu, fr in self.line.pop_all_due(now):
+            if tu <= self.last_us:
+                self.overtaken += 1
+                continue
+            self.last_us = tu
+            out.append((tu, fr))
+        self.delivered += len(out)
+        return out
+
+    def counts(self) -> dict:
+        return {"sensor_delivered": self.delivered, "sensor_lost": self.lost,
+                "sensor_overtaken": self.overtaken}

@@ -27,7 +27,7 @@ from landing_contract.outcome import Judge, Rules
 from landing_contract.ports import PortBusy, Ports
 from landing_contract.scenario import ScenarioError, defaults, merge
 
-from .link import DelayLine
+from .link import DelayLine, SensorPath
 from .plant import VehicleModel
 
 PEER_TIMEOUT_S = 1.5          # a silent autopilot is declared dead after this much wall time
@@ -105,10 +105,14 @@ class Vehicle:
         self.model = VehicleModel(scenario, DT)
         self.world = self.model.world
         ln = scenario["link"]
+        seed = int(scenario["seed"])
         self.delay = DelayLine(ln["esc_delay_ms"] * 1e-3, ln["esc_jitter_ms"] * 1e-3,
-                               ln["actuator_loss"], int(scenario["seed"]))
-        self._lead = int(self.delay.delay / DT + 1e-9)    # samples the vehicle may run ahead
-        self._outstanding: dict[int, bytes] = {}           # lockstep samples awaiting an answer
+                               ln["actuator_loss"], seed)
+        self.sensors = SensorPath(ln["sensor_delay_ms"] * 1e-3, ln["sensor_jitter_ms"] * 1e-3,
+                                  ln["sensor_loss"], seed)
+        self._delay_us = round(ln["esc_delay_ms"] * 1e3)
+        self._outstanding: dict[int, tuple[bytes, int]] = {}   # lockstep: t_us -> (frame, delivered)
+        self._delivered_at: dict[int, int] = {}                # sample t_us -> its delivery [us]
         self.judge = Judge(Rules.from_episode(scenario["episode"]))
         self.t = 0.0
         self.command = np.zeros(4)
@@ -153,7 +157,7 @@ class Vehicle:
             self._ended = True
             self.pub.flush()
             self.pub.put("vehicle/episode", self.t, {"event": "end", "episode": self.episode,
-                                                     "info": o.to_dict()})
+                                                     "info": o.to_dict(), "link": self.link_counts()})
             if self.lockstep:
                 self.paused = True
 
@@ -168,15 +172,20 @@ class Vehicle:
                 out.append(m)
         return out
 
-    def _await_answers(self) -> None:
-        """Lockstep: before stepping past t, hold every answer that is due by t.
+    def link_counts(self) -> dict:
+        """What the wire did to this episode's datagrams."""
+        return {"actuator_lost": self.delay.lost, **self.sensors.counts()}
 
-        The answer to the sample of time t_s is applied from t_s + τ_d on (the wire's delay
-        line), so the vehicle may run up to `lead` = τ_d / Δt samples ahead of the autopilot:
-        both processes compute at once, and the result is the same as waiting for each answer.
+    def _await_answers(self, now_us: int) -> None:
+        """Lockstep: before stepping past now, hold every answer that is due by now.
+
+        The answer to the sample delivered at t_d is applied from t_d + τ_d on (the wire's
+        delay line), so the vehicle may run up to τ_d ahead of the autopilot: both processes
+        compute at once, and the result is the same as waiting for each answer.
         """
         sent = time.monotonic()
-        while len(self._outstanding) > self._lead:
+        out, d_us = self._outstanding, self._delay_us
+        while out and next(iter(out.values()))[1] + d_us <= now_us:
             got = False
             for m in self._receive():
                 if self._outstanding.pop(m.time_usec, None) is not None:
@@ -187,10 +196,19 @@ class Vehicle:
                 continue
             self._check_peer()
             if time.monotonic() - sent > RESEND_S:      # a datagram was lost: send again
-                for frame in self._outstanding.values():
+                for frame, _d in out.values():
                     self.link.send_raw(frame, self.autopilot)
                 sent = time.monotonic()
             self.link.wait(0.05)
+
+    def _forget_deliveries(self, now_us: int) -> None:
+        """Drop delivery times no answer can still refer to (older than a second)."""
+        dl, old = self._delivered_at, now_us - 1_000_000
+        while dl:
+            k = next(iter(dl))                  # insertion order: the oldest delivery first
+            if k >= old:
+                break
+            del dl[k]
 
     def _check_peer(self) -> None:
         now = time.monotonic()
@@ -211,7 +229,8 @@ class Vehicle:
     def _queue(self, m) -> None:
         u = np.array(m.controls[:4])
         armed = bool(m.mode & d.MAV_MODE_FLAG_SAFETY_ARMED)
-        self.delay.push(m.time_usec * 1e-6, (u, armed))
+        t_d = self._delivered_at.get(m.time_usec, m.time_usec)    # τ_d runs from the delivery
+        self.delay.push(t_d * 1e-6, (u, armed))
 
     def run(self) -> None:
         last_hb = 0.0
@@ -230,11 +249,18 @@ class Vehicle:
                 next_wall = time.monotonic()
                 continue
             sample = self.model.sense()
+            now_us = sample.t_us
             frame = self.link.pack(hil.sensor_messages(sample))
-            self.link.send_raw(frame, self.autopilot)
+            for t_us, fr in self.sensors.deliver(now_us, frame, now_us * 1e-6):
+                self.link.send_raw(fr, self.autopilot)
+                if self.lockstep:
+                    self._outstanding[t_us] = (fr, now_us)
+                if t_us != now_us:
+                    self._delivered_at[t_us] = now_us
+            if self._delivered_at:
+                self._forget_deliveries(now_us)
             if self.lockstep:
-                self._outstanding[sample.t_us] = frame
-                self._await_answers()
+                self._await_answers(now_us)
             else:
                 for m in self._receive():
                     self._queue(m)

@@ -82,16 +82,34 @@ def test_defaults_set_explicitly_fly_the_same_flight(two_flights, tmp_path):
     assert r.J == two_flights[0].J
 
 
-def test_a_jittery_lossy_actuator_link_flies_and_stays_deterministic(two_flights, tmp_path):
-    """[link] esc_jitter_ms and actuator_loss (latency experiments): 2-6 ms per command and a
-    fifth of the commands lost; the flight still lands, differs from the clean one, and two
-    runs of it are bit-identical."""
-    sc = scenario(link={"esc_jitter_ms": 4.0, "actuator_loss": 0.2})
+def end_event(path: Path) -> dict:
+    with open(path, "rb") as f:
+        ends = [json.loads(m.data) for _s, ch, m in make_reader(f).iter_messages()
+                if ch.topic.endswith("vehicle/episode") and json.loads(m.data)["event"] == "end"]
+    return ends[-1]
+
+
+def test_a_jittery_lossy_link_flies_and_stays_deterministic(two_flights, tmp_path):
+    """[link] on both paths (latency experiments): actuator commands 2-6 ms late and a fifth of
+    them lost; sensor samples 3-5 ms late (overtaken ones dropped) and a tenth lost. The flight
+    still lands, differs from the clean one, two runs of it are bit-identical, and the end event
+    counts what the wire did."""
+    sc = scenario(link={"esc_jitter_ms": 4.0, "actuator_loss": 0.2, "sensor_delay_ms": 3.0,
+                        "sensor_jitter_ms": 2.0, "sensor_loss": 0.1})
     runs = [Flight(sc, log_dir=tmp_path, log_name=f"jit{i}.mcap", verbose=False).run() for i in (1, 2)]
     assert runs[0].outcome.success, runs[0].outcome
     a, b = payloads(runs[0].log), payloads(runs[1].log)
     assert a["vehicle/truth"] == b["vehicle/truth"] and runs[0].J == runs[1].J
     assert a["vehicle/truth"] != payloads(two_flights[0].log)["vehicle/truth"]
+    link = end_event(runs[0].log)["link"]
+    n = link["sensor_delivered"] + link["sensor_lost"] + link["sensor_overtaken"]
+    assert link["sensor_lost"] == pytest.approx(0.1 * n, rel=0.1)
+    assert link["sensor_overtaken"] > 0 and link["actuator_lost"] > 0
+    # the autopilot answered every delivered sample, and nothing else
+    assert len(a["autopilot/control"]) == link["sensor_delivered"]
+    assert end_event(two_flights[0].log)["link"] == {
+        "actuator_lost": 0, "sensor_delivered": len(payloads(two_flights[0].log)["vehicle/truth"]),
+        "sensor_lost": 0, "sensor_overtaken": 0}
 
 
 def test_log_has_channels_schemas_and_metadata(two_flights):

@@ -10,7 +10,7 @@ from landing_contract import hil
 from landing_contract.linalg import matrix_to_quat, quat_to_matrix
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.mavudp import MavUdp, local
-from sitl.link import DelayLine
+from sitl.link import DelayLine, SensorPath
 
 
 def pair():
@@ -133,9 +133,46 @@ def test_delay_line_jitter_and_loss_are_seeded_per_sample_and_in_range():
     assert line.pop_due(0.005) == "older"
 
 
+def test_sensor_path_delivers_late_in_order_and_drops_what_was_overtaken():
+    """SensorPath: a constant delay delivers every sample exactly that late; with jitter the
+    delivered time stamps only increase, each within [delay, delay + jitter] of its sample;
+    every sample is delivered, lost or overtaken; its draws are not the actuator line's."""
+    n = 20000
+    frames = {k * 1000: b"%d" % k for k in range(n)}
+
+    def fly(path):
+        got = []                                   # (t_us, delivered at [us])
+        for t_us, fr in frames.items():
+            for tu, f in path.deliver(t_us, fr, t_us * 1e-6):
+                assert f == frames[tu]
+                got.append((tu, t_us))
+        return got
+
+    direct = SensorPath()
+    assert fly(direct) == [(t, t) for t in frames] and direct.delivered == n
+    late = fly(SensorPath(0.003))
+    assert late == [(t, t + 3000) for t in frames if t + 3000 < n * 1000]
+    p = SensorPath(0.003, 0.002, 0.1, seed=7)
+    got = fly(p)
+    ts = [t for t, _ in got]
+    assert all(a < b for a, b in zip(ts, ts[1:]))                      # increasing, no repeats
+    late = np.array([d - t for t, d in got])
+    assert late.min() >= 3000 and late.max() <= 5000     # at the first step from its due time
+    assert p.delivered + p.lost + p.overtaken + len(p.line) == n
+    assert abs(p.lost / n - 0.1) < 0.01 and p.overtaken > 0.05 * n
+    kept = []
+    for salt in (0, 2):                            # the actuator line's draws, the sensor path's
+        line = DelayLine(0.002, 0.0, 0.1, seed=7, salt=salt)
+        for t in frames:
+            line.push(t * 1e-6, t)
+        kept.append({v for _d, _n, v in line._due})
+    assert kept[0] != kept[1]
+
+
 def test_link_keys_are_validated():
     from landing_contract.scenario import ScenarioError, defaults, merge, validate
-    for bad in ({"actuator_loss": 1.0}, {"esc_jitter_ms": -1.0}):
+    for bad in ({"actuator_loss": 1.0}, {"esc_jitter_ms": -1.0}, {"sensor_loss": -0.1},
+                {"sensor_delay_ms": 101.0}, {"sensor_jitter_ms": -2.0}):
         with pytest.raises(ScenarioError, match="link"):
             validate(merge(defaults(), {"link": bad}))
 
