@@ -30,7 +30,7 @@ from landing_contract.ports import Ports, free_instance, release_instance
 from landing_contract.scenario import platform_rise
 
 from .client import GroundStation, LinkError
-from .recorder import Recorder
+from .recorder import Recorder, unused_path
 
 STARTUP_TIMEOUT_S = 30.0
 SILENCE_S = 1.5            # no truth sample for this long while flying: the vehicle is gone
@@ -75,18 +75,6 @@ def mission_items(scenario: dict, world: dict, af: Airframe) -> list[tuple]:
         (d.MAV_CMD_NAV_WAYPOINT, m["hold_s"], 0, 0, 0, *an),
         (d.MAV_CMD_NAV_INCLINE_LAND, speed, *dn, *tn),
     ]
-
-
-def unused_path(path: Path) -> Path:
-    """`path`, or `<stem>-2<suffix>`, `-3`, ... if a file is there already: a flight flown again
-    under the same name (a campaign's re-fly of a point, two flights started within a second)
-    never writes over the log of the earlier one."""
-    n = 2
-    out = path
-    while out.exists():
-        out = path.with_name(f"{path.stem}-{n}{path.suffix}")
-        n += 1
-    return out
 
 
 class Flight:
@@ -156,6 +144,7 @@ class Flight:
                 self.stack = Stack(self.instance, "lockstep", sc["controller"]["variant"], paused=True, quiet=True)
                 self.stack.start()
             self.rec = Recorder(self.ports, self.log_path)
+            self.log_path = self.rec.path     # taken meanwhile by another flight: the next name
             self._wait_bus()
             if self.connect:
                 self._query("pause")

@@ -30,11 +30,34 @@ def version() -> str:
         return "0+unknown"
 
 
+def unused_path(path: Path) -> Path:
+    """`path`, or `<stem>-2<suffix>`, `-3`, ... if a file is there already: a flight flown again
+    under the same name (a campaign's re-fly of a point, two flights started within a second)
+    never writes over the log of the earlier one."""
+    n = 2
+    out = path
+    while out.exists():
+        out = path.with_name(f"{path.stem}-{n}{path.suffix}")
+        n += 1
+    return out
+
+
+def open_new(path: Path):
+    """(file, path): `unused_path(path)` created exclusively, so that two flights started at the
+    same moment under one name (two `gcs land` within a second) never share a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        out = unused_path(path)
+        try:
+            return open(out, "xb"), out
+        except FileExistsError:       # taken between the look and the open: the next one
+            continue
+
+
 class Recorder:
     def __init__(self, ports: Ports, path: Path, session=None):
-        self.ports, self.path = ports, Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "wb")
+        self.ports = ports
+        self._f, self.path = open_new(Path(path))
         self.w = Writer(self._f, compression=CompressionType.ZSTD)
         self.w.start(profile="", library=LIBRARY)
         self._lock = threading.Lock()

@@ -19,3 +19,23 @@ def test_flight_keeps_an_existing_log(tmp_path):
     f = Flight(defaults(), instance=99, log_dir=tmp_path, log_name="a.mcap", verbose=False)
     assert f.log_path == tmp_path / "a-2.mcap"
     assert (tmp_path / "a.mcap").read_bytes() == b"earlier flight"
+
+
+def test_log_files_are_created_exclusively(tmp_path, monkeypatch):
+    """Two flights given one name at the same moment (two `gcs land` started within a second):
+    a name taken between the look and the open is skipped; neither file is shared."""
+    import gcs.recorder as rec
+
+    look = rec.unused_path
+
+    def racing(path):                  # another flight creates the name just after our look
+        out = look(path)
+        if out.name == "same.mcap":
+            out.write_bytes(b"the other flight")
+        return out
+
+    monkeypatch.setattr(rec, "unused_path", racing)
+    f, p = rec.open_new(tmp_path / "same.mcap")
+    f.close()
+    assert p == tmp_path / "same-2.mcap"
+    assert (tmp_path / "same.mcap").read_bytes() == b"the other flight"
