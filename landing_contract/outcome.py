@@ -10,7 +10,10 @@ always agree.
 - stabilised: speed below `settle_speed` and body rates below `settle_rate` for
   `settle_hold_s` on the platform; the stabilisation time is the start of that window;
 - no stabilisation within `horizon_s` after impact is an "unsettled" failure (§3.1.1: success
-  requires arresting the drift within the 30 s horizon).
+  requires arresting the drift within the 30 s horizon);
+- before impact (ours): no touchdown by `max_flight_s`, a "crash" onto the ground, or a
+  "flyaway" more than `max_range_m` from where the flight started (a diverging controller
+  climbs away; without it the flight ran to `max_flight_s`, a minute and a half of wall time).
 """
 from __future__ import annotations
 
@@ -28,11 +31,12 @@ class Rules:
     settle_hold_s: float = 2.0
     separation_s: float = 1.0
     max_flight_s: float = 120.0
+    max_range_m: float = 50.0
 
     @classmethod
     def from_episode(cls, ep: dict) -> "Rules":
         known = {k: ep[k] for k in ("horizon_s", "settle_speed", "settle_rate", "settle_hold_s",
-                                    "max_flight_s") if k in ep}
+                                    "max_flight_s", "max_range_m") if k in ep}
         return cls(**known)
 
 
@@ -40,7 +44,7 @@ class Rules:
 class Outcome:
     done: bool = False
     success: bool = False
-    reason: str = ""                 # settled | tilt | separation | unsettled | no_touchdown | crash
+    reason: str = ""   # settled | tilt | separation | unsettled | no_touchdown | crash | flyaway
     t_impact: float | None = None
     p_impact: list | None = None
     v_impact: list | None = None
@@ -61,6 +65,7 @@ class Judge:
     _last_contact: float | None = None
     _airborne: bool = False
     _air_since: float | None = None
+    _home: tuple | None = None
 
     def feed(self, t: float, p, q, v, w, on_platform: int, on_ground: bool,
              body_contact: bool = False) -> Outcome:
@@ -81,6 +86,13 @@ class Judge:
                 return self._end(t, False, "crash")
             elif t > r.max_flight_s:
                 return self._end(t, False, "no_touchdown")
+            h = self._home
+            if h is None:
+                self._home = (p[0], p[1], p[2])
+            else:
+                dx, dy, dz = p[0] - h[0], p[1] - h[1], p[2] - h[2]
+                if dx * dx + dy * dy + dz * dz > r.max_range_m * r.max_range_m:
+                    return self._end(t, False, "flyaway")
             return o
         if q[1] * q[1] + q[2] * q[2] > TILT_LIMIT:
             return self._end(t, False, "tilt")

@@ -10,7 +10,7 @@ its `reset` query and what the recorder stores in the log's metadata.
     [link]       esc_delay_ms, esc_jitter_ms (uniform extra delay per command), actuator_loss
                  (probability a command is lost; the ESC holds the last one); sensor_delay_ms,
                  sensor_jitter_ms, sensor_loss: the same on the sensor path (sitl/link.py)
-    [episode]    horizon_s, settle_speed, settle_rate, settle_hold_s
+    [episode]    horizon_s, settle_speed, settle_rate, settle_hold_s, max_flight_s, max_range_m
     [plant]      airframe overrides (table), perturb (bool), effects (table of name = bool),
                  com_offset [x, y, z] (fixes the CoM offset instead of drawing it),
                  params.<effect> tables of parameter overrides (esc, aero, lugre, imu, ...)
@@ -61,6 +61,7 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "settle_rate": (float, 0.05),        # [rad/s] ... and this ...
         "settle_hold_s": (float, 2.0),       # ... for this long counts as stabilised
         "max_flight_s": (float, 120.0),      # give up if no touchdown by then
+        "max_range_m": (float, 50.0),        # ... or once this far from the start (flyaway)
     },
     "plant": {
         "airframe": (dict, {}),
@@ -189,6 +190,8 @@ def validate(s: dict, where: str = "scenario") -> None:
     for key in ("esc_delay_ms", "esc_jitter_ms", "sensor_delay_ms", "sensor_jitter_ms"):
         if not 0.0 <= ln[key] <= 100.0:
             raise ScenarioError(f"{where}: 'link.{key}' must be in [0, 100] ms, not {ln[key]}")
+    if not s["episode"]["max_range_m"] > 0.0:
+        raise ScenarioError(f"{where}: 'episode.max_range_m' must be a distance > 0 m")
     for key in ("actuator_loss", "sensor_loss"):
         if not 0.0 <= ln[key] < 1.0:
             raise ScenarioError(f"{where}: 'link.{key}' must be a probability in [0, 1),"

@@ -64,6 +64,25 @@ def test_no_stabilisation_within_horizon_is_failure():
     assert o.done and o.reason == "unsettled" and not o.success
 
 
+def climb(judge, t1, rate):
+    """From the ground at (4, 0, 0.25) straight up at `rate` m/s until t1 or the verdict."""
+    t, o = 0.0, None
+    while t < t1 - 1e-12 and not judge.out.done:
+        o = judge.feed(t, (4.0, 0.0, 0.25 + rate * t), LEVEL, (0, 0, rate), (0, 0, 0), 0,
+                       t < 0.1)
+        t = round(t + 0.001, 6)
+    return o
+
+
+def test_a_vehicle_that_climbs_away_is_a_flyaway_past_max_range():
+    o = climb(Judge(Rules(max_range_m=50.0)), 60.0, 2.0)
+    assert o.done and not o.success and o.reason == "flyaway"
+    assert o.t_end == pytest.approx(25.0, abs=2e-3)              # 50 m at 2 m/s
+    assert penalty(o) == J_FAIL
+    o = climb(Judge(Rules(max_range_m=50.0)), 20.0, 2.0)          # 40 m up: still flying
+    assert not o.done
+
+
 def test_zmp_error_against_fhan_filtered_truth():
     from autopilot.control.filters import TrackingDifferentiator
     from gcs.score import FHAN_H, FHAN_R, zmp_error
