@@ -13,6 +13,18 @@ from .client import LinkError
 from .flight import Flight, FlightError
 
 
+def integrity_note(ig: dict, connect: bool) -> str:
+    """What to say about the log's integrity: nothing when it is whole. Against a running
+    `sitl up` the processes go on, so no end-of-stream is expected; gaps still count."""
+    lost = ig.get("missing_at_end") or ig.get("sequence_gaps")
+    if lost:
+        return f"; log integrity: samples lost {json.dumps(lost)}"
+    if ig.get("complete") or connect:
+        return ""
+    ended = set(ig.get("end_of_stream", []))
+    return "; log integrity: no end of stream from " + ", ".join(sorted({"vehicle", "autopilot"} - ended))
+
+
 def scenario_from_args(a) -> dict:
     base = load(a.scenario) if a.scenario else defaults()
     over: dict = {"world": {}, "mission": {}, "controller": {}}
@@ -60,7 +72,7 @@ def land(a) -> int:
               else f"reason: {o.reason}")
     print(f"gcs: {verdict} ({detail}); J = {r.J:.1f}")
     print(f"gcs: simulated {r.sim_s:.1f} s in {r.wall_s:.1f} s wall (real-time factor {r.rtf:.2f})"
-          + ("" if r.integrity.get("complete") else f"; log integrity: {json.dumps(r.integrity.get('missing_at_end') or r.integrity.get('sequence_gaps'))}"))
+          + integrity_note(r.integrity, a.connect))
     print(f"gcs: log {r.log}")
     return 0 if a.exit_zero or o.success else 1
 

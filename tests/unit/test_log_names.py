@@ -1,4 +1,4 @@
-"""A flight never writes over an earlier flight's log."""
+"""Logs: a flight never writes over an earlier flight's log, and its integrity is reported truly."""
 from __future__ import annotations
 
 from gcs.flight import Flight, unused_path
@@ -39,3 +39,14 @@ def test_log_files_are_created_exclusively(tmp_path, monkeypatch):
     f.close()
     assert p == tmp_path / "same-2.mcap"
     assert (tmp_path / "same.mcap").read_bytes() == b"the other flight"
+
+
+def test_integrity_note_speaks_only_of_real_problems():
+    from gcs.cli import integrity_note
+    whole = {"complete": True, "sequence_gaps": {}, "missing_at_end": {}, "end_of_stream": ["autopilot", "vehicle"]}
+    assert integrity_note(whole, False) == ""
+    running = {"complete": False, "sequence_gaps": {}, "missing_at_end": {}, "end_of_stream": []}
+    assert integrity_note(running, True) == ""               # `sitl up` goes on: no end of stream
+    assert integrity_note(running, False) == "; log integrity: no end of stream from autopilot, vehicle"
+    gaps = {**running, "sequence_gaps": {"vehicle/truth": 3}}
+    assert integrity_note(gaps, True) == '; log integrity: samples lost {"vehicle/truth": 3}'
