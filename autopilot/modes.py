@@ -42,6 +42,12 @@ ACCEPT_RADIUS = 0.15        # [m]
 SETTLE_SPEED = 0.25         # [m/s] a waypoint counts as reached below this speed
 
 
+def _norm(x: np.ndarray) -> float:
+    """‖x‖ of a real vector: np.linalg.norm's own arithmetic (sqrt of x·x), same bits, without
+    its dispatch (three of them per cycle on a leg)."""
+    return math.sqrt(float(x.dot(x)))
+
+
 @dataclass
 class Item:
     command: int
@@ -178,7 +184,7 @@ class Modes:
             leg = self._leg = [target, r.p.copy(), 0.0]
         _, q, u = leg                                      # the trapezoid's point and speed
         delta = target - q
-        dist = float(np.linalg.norm(delta))
+        dist = _norm(delta)
         u = min(speed, u + GOTO_ACCEL * dt, math.sqrt(2.0 * GOTO_ACCEL * dist))
         if dist > u * dt and dist > 1e-9:
             q = q + delta * (u * dt / dist)
@@ -190,11 +196,10 @@ class Modes:
         r.v = r.v + acc * dt
         r.p = r.p + r.v * dt
         r.a = acc
-        if (u == 0.0 and float(np.linalg.norm(target - r.p)) < 1e-3
-                and float(np.linalg.norm(r.v)) < 1e-2):
+        if u == 0.0 and _norm(target - r.p) < 1e-3 and _norm(r.v) < 1e-2:
             r.p, r.v, r.a = target.copy(), np.zeros(3), np.zeros(3)
-        return (float(np.linalg.norm(target - p)) < ACCEPT_RADIUS
-                and float(np.linalg.norm(v)) < SETTLE_SPEED and not r.v.any())
+        return (_norm(target - p) < ACCEPT_RADIUS and _norm(v) < SETTLE_SPEED
+                and not r.v.any())
 
     # -- one cycle ----------------------------------------------------------------------------
     def update(self, t: float, p: np.ndarray, v: np.ndarray, switches: int) -> Reference:
