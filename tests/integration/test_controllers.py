@@ -25,7 +25,15 @@ tests were written:
   the torque (38.4 mm, ratio 0.65); but V̂ then grows Hebbian-fashion, the larger ‖V̂‖ stiffens
   Eq. 11's robust gain until roll limit-cycles, ĉ1 and so κ rise and the output collapses (15 s
   hold: 50.4 vs 58.4 mm, 0.86). A larger V̂(0) (NN_V_INIT 0.3-1.0) gives 34-37 mm, through the
-  robust gain alone (network output ~1 rad/s²) and with the same roll limit cycle.
+  robust gain alone (network output ~1 rad/s²) and with the same roll limit cycle. With V̂
+  held at its draw (GAMMA_V = 0), NN_LEAK_MX = 1 and GAMMA_W_SCALE = 100 (×7·10⁴) a 15 s hold
+  gives 39.3 mm against 58.0 mm (ratio 0.68) without the collapse, but the pitch output stays
+  at -4.5 rad/s² (~5 % of the torque): the gain is ‖Ŵ‖_F (3.5) in Eq. 11's robust gain again.
+  The bound behind all of these: with ĉ1 at Eq. 19's equilibrium (γ/σ_c1) ‖r̄_c‖, Eq. 17's
+  steady output on a row is at most ΣΦ² M̂_jj Z_B σ_c1 / (γ ‖r̄_c‖) ≤ 30 · 2.19 · M̂_jj / ‖r̄_c‖,
+  i.e. ≤ 0.66/‖r̄_c‖ rad/s² with Î ≈ 0.01 kg m², against ~90 rad/s² needed at ‖r̄_c‖ ≈ 0.8:
+  Eq. 17 as printed cannot cancel the offset whatever Γ_W is (with NN_LEAK_MX the bound is
+  66/‖r̄_c‖, reached only with every hidden unit saturated, which V̂(0) = ±0.1 does not give).
 * m̂ after take-off against the drawn mass: +1.0 % (`proposed`), +0.3 % (`no_nn`).
 * steep incline (vertical approach, high friction; a `gcs campaign` sweep of 40° and 45°, 5 and
   6 m/s, seeds 1-6, 24 flights per controller, defaults, impact speeds as measured): at 45°,
