@@ -18,6 +18,7 @@ import numpy as np
 
 from landing_contract import hil
 from landing_contract.mavlink import incline_landing as d
+from landing_contract.liveness import PeerClock
 from landing_contract.mavudp import MavUdp, local
 from landing_contract.ports import Ports
 
@@ -199,7 +200,8 @@ class HilClient:
         self.vehicle = local(ports.hil)
         self.decoder = SampleDecoder()
         self.encoder = ActuatorEncoder(self.link.mav)
-        self.started = self.last_rx = time.monotonic()
+        self.started = time.monotonic()
+        self.peer = PeerClock()             # the vehicle's silence on the HIL link
         self.seen = False
         self.resent = 0                           # answers sent again to re-sent samples
         self._last_hb = 0.0
@@ -221,14 +223,14 @@ class HilClient:
             frames = dec.frames(data) if parser.buf_len() == 0 else None
             if frames is not None:
                 if frames:
-                    self.last_rx = time.monotonic()
+                    self.peer.heard()
                     self.seen = True
                 dec.add_frames(frames, samples)
                 continue
             for m in parser.parse_buffer(data) or []:     # as MavUdp.recv
                 if m.get_type() == "BAD_DATA":
                     continue
-                self.last_rx = time.monotonic()
+                self.peer.heard()
                 self.seen = True
                 dec.add_message(m, samples)
 
@@ -256,9 +258,11 @@ class HilClient:
             if now - self.started > STARTUP_GRACE_S:
                 raise VehicleLost(f"autopilot: no vehicle answered on the HIL link (UDP {self.ports.hil})"
                                   f" within {STARTUP_GRACE_S:.0f} s; stopping.")
-        elif now - self.last_rx > PEER_TIMEOUT_S:
+            return
+        silent = self.peer.look()
+        if silent > PEER_TIMEOUT_S:
             raise VehicleLost(f"autopilot: the vehicle went silent on the HIL link"
-                              f" ({now - self.last_rx:.1f} s at t = {t:.3f} s); stopping.")
+                              f" ({silent:.1f} s at t = {t:.3f} s); stopping.")
 
     def close(self) -> None:
         self.link.close()

@@ -24,6 +24,7 @@ import numpy as np
 from landing_contract import bus
 from landing_contract.airframe import Airframe
 from landing_contract.hil import flip
+from landing_contract.liveness import PeerClock
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.outcome import Outcome, penalty
 from landing_contract.ports import Ports, free_instance, release_instance
@@ -33,7 +34,12 @@ from .client import GroundStation, LinkError
 from .recorder import Recorder, unused_path
 
 STARTUP_TIMEOUT_S = 30.0
-SILENCE_S = 1.5            # no truth sample for this long while flying: the vehicle is gone
+# No truth sample (or no HEARTBEAT) for this long while flying: the stack is gone or hung. A
+# process that dies is seen at once (its exit), and each process reports a dead peer itself
+# within 1.5 s (landing_contract.liveness); this is for a stack that hangs without dying, so it
+# allows the few seconds a loaded machine may stall a whole stack (its bus back-pressured by the
+# recorder, or both processes starved) -- at 1.5 s such a stall ended the flight.
+SILENCE_S = 4.0
 
 
 class FlightError(RuntimeError):
@@ -188,7 +194,7 @@ class Flight:
 
     def _fly(self) -> dict:
         announced = False
-        last_n, last_change = -1, time.monotonic()
+        last_n, vehicle = -1, PeerClock()
         while True:
             self._check_alive()
             self.gs.poll(0.05)
@@ -201,16 +207,18 @@ class Flight:
                          f"{np.linalg.norm(imp['info']['v']):.2f} m/s")
                 announced = True
             t, n = self.rec.t_latest, self.rec.count.get("vehicle/truth", 0)
-            now = time.monotonic()
             if n != last_n:
-                last_n, last_change = n, now
-            elif now - last_change > SILENCE_S:
+                last_n = n
+                vehicle.heard()
+            silent = vehicle.look()
+            if silent > SILENCE_S:
                 time.sleep(0.3)          # a dying stack's own message is the clearest one
                 self._check_alive()
                 raise FlightError(f"the vehicle went silent at t = {t:.3f} s (no telemetry for"
-                                  f" {now - last_change:.1f} s)")
-            if self.gs.last_heartbeat and now - self.gs.last_heartbeat > 2.5:
-                raise FlightError("the autopilot went silent (no HEARTBEAT for 2.5 s)")
+                                  f" {silent:.1f} s)")
+            hb = self.gs.last_heartbeat
+            if hb and time.monotonic() - hb > SILENCE_S:
+                raise FlightError(f"the autopilot went silent (no HEARTBEAT for {SILENCE_S:.0f} s)")
 
     def _stop_stack(self) -> None:
         if self.stack is not None:

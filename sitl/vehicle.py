@@ -22,6 +22,7 @@ import numpy as np
 
 from landing_contract import bus, hil
 from landing_contract.mavlink import incline_landing as d
+from landing_contract.liveness import PeerClock
 from landing_contract.mavudp import MavUdp
 from landing_contract.outcome import Judge, Rules
 from landing_contract.ports import PortBusy, Ports
@@ -54,7 +55,7 @@ class Vehicle:
             self.session.declare_queryable(bus.control_key(ports.instance, verb), self._on_query(verb))
             for verb in ("reset", "pause", "resume", "state")]
         self.autopilot = None            # address learned from the first datagram
-        self.last_rx = time.monotonic()
+        self.peer = PeerClock()             # the autopilot's silence on the HIL link
         self.started = time.monotonic()
         self.paused = paused
         self.episode = -1
@@ -166,7 +167,7 @@ class Vehicle:
         """Drain the HIL socket: the actuator messages, oldest first."""
         out = []
         for m, addr, _ in self.link.recv():
-            self.last_rx = time.monotonic()
+            self.peer.heard()
             self.autopilot = addr
             if m.get_type() == "HIL_ACTUATOR_CONTROLS":
                 out.append(m)
@@ -212,7 +213,7 @@ class Vehicle:
 
     def _check_peer(self) -> None:
         now = time.monotonic()
-        silent = now - self.last_rx
+        silent = self.peer.look()
         if self.autopilot is None:
             if now - self.started > STARTUP_GRACE_S:
                 raise Exit(3, f"vehicle: no autopilot appeared on the HIL link (UDP {self.ports.hil})"

@@ -137,6 +137,33 @@ def test_gcs_score_cli_prints_per_flight_rows_and_total(two_flights):
     assert out.stdout.count("success") == 2 and "J_total" in out.stdout
 
 
+def test_a_stall_of_the_whole_stack_is_not_a_dead_peer(tmp_path):
+    """Both processes stopped for 2.5 s mid-flight (as a loaded machine, or a recorder that
+    back-pressures the bus, stalls them together): neither may take the other for dead, and
+    the flight goes on and lands. Before landing_contract.liveness both stopped at once."""
+    run_dir = Path(os.environ["SITL_RUN_DIR"])
+    inst = 36
+    p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "land", "--incline", "10", "--speed", "1",
+                          "--controller", "baseline", "--instance", str(inst), "--log-dir",
+                          str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = p.stdout.readline()
+        assert "flying" in line, line + p.stderr.read()
+        time.sleep(2.0)                                  # mid-flight: taking off
+        pids = json.loads((run_dir / f"stack-{inst}.json").read_text())
+        for name in ("vehicle", "autopilot"):
+            os.kill(pids[name], signal.SIGSTOP)
+        time.sleep(2.5)
+        for name in ("vehicle", "autopilot"):
+            os.kill(pids[name], signal.SIGCONT)
+        out, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, out + err
+    assert "SUCCESS" in out and "Traceback" not in err
+
+
 @pytest.mark.parametrize("victim, survivor, words", [
     ("vehicle", "autopilot", "the vehicle went silent"),
     ("autopilot", "vehicle", "the autopilot stopped answering"),
