@@ -17,8 +17,8 @@ import time
 import numpy as np
 
 from landing_contract import hil
-from landing_contract.mavlink import incline_landing as d
 from landing_contract.liveness import PeerClock
+from landing_contract.mavlink import incline_landing as d
 from landing_contract.mavudp import MavUdp, local
 from landing_contract.ports import Ports
 

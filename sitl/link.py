@@ -46,8 +46,10 @@ class DelayLine:
     _n: int = 0
     lost: int = 0
 
-    def push(self, t_sent: float, value) -> None:
-        key = round(t_sent * 1e6)
+    def push(self, t_sent: float, value, key: int | None = None) -> None:
+        """Queue `value` sent at t_sent; its draws come from `key` (default: t_sent in µs)."""
+        if key is None:
+            key = round(t_sent * 1e6)
         if self.loss > 0.0 and unit_hash(self.seed, key, self.salt + 1) < self.loss:
             self.lost += 1
             return

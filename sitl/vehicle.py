@@ -21,8 +21,8 @@ import time
 import numpy as np
 
 from landing_contract import bus, hil
-from landing_contract.mavlink import incline_landing as d
 from landing_contract.liveness import PeerClock
+from landing_contract.mavlink import incline_landing as d
 from landing_contract.mavudp import MavUdp
 from landing_contract.outcome import Judge, Rules
 from landing_contract.ports import PortBusy, Ports
@@ -231,7 +231,7 @@ class Vehicle:
         u = np.array(m.controls[:4])
         armed = bool(m.mode & d.MAV_MODE_FLAG_SAFETY_ARMED)
         t_d = self._delivered_at.get(m.time_usec, m.time_usec)    # τ_d runs from the delivery
-        self.delay.push(t_d * 1e-6, (u, armed))
+        self.delay.push(t_d * 1e-6, (u, armed), key=m.time_usec)   # draws: one per sample
 
     def run(self) -> None:
         last_hb = 0.0
