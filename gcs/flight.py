@@ -194,7 +194,7 @@ class Flight:
 
     def _fly(self) -> dict:
         announced = False
-        last_n, vehicle = -1, PeerClock()
+        last_n, truth = -1, PeerClock()        # the vehicle's telemetry on the bus
         while True:
             self._check_alive()
             self.gs.poll(0.05)
@@ -209,8 +209,8 @@ class Flight:
             t, n = self.rec.t_latest, self.rec.count.get("vehicle/truth", 0)
             if n != last_n:
                 last_n = n
-                vehicle.heard()
-            silent = vehicle.look()
+                truth.heard()
+            silent = truth.look()
             if silent > SILENCE_S:
                 time.sleep(0.3)          # a dying stack's own message is the clearest one
                 self._check_alive()
