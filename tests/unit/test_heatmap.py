@@ -1,4 +1,4 @@
-"""Campaign heatmaps: one panel per controller, cells summed over the other axes."""
+"""Campaign results: the heatmaps (one panel per controller, cells summed over the other axes) and the report."""
 from __future__ import annotations
 
 import json
@@ -76,3 +76,19 @@ def test_gcs_report_svg(tmp_path, capsys):
     assert f"heatmaps in {out}" in capsys.readouterr().out
     assert main(["report", str(path), "--svg", str(tmp_path / "no" / "such" / "dir.svg")]) == 2
     assert "cannot write" in capsys.readouterr().err
+
+
+def test_report_names_the_flights_that_ended_in_an_error():
+    """A point whose stack failed has no outcome: shown as '-', left out of the totals, and named
+    at the end so the user knows the totals are short (the campaign flies it again)."""
+    from gcs.campaign import report
+    con = db([({"controller.variant": "baseline", "world.incline_deg": 10.0}, 1, 20.0),
+              ({"controller.variant": "proposed", "world.incline_deg": 10.0}, 1, 21.0)])
+    assert "not flown" not in report(con)
+    key = {"controller.variant": "baseline", "world.incline_deg": 22.5}
+    con.execute(f"INSERT INTO flights ({', '.join(COLUMNS)}) VALUES ({', '.join('?' * len(COLUMNS))})",
+                (json.dumps(key, sort_keys=True), "{}", 0, "error", None, None, None, None, None, None,
+                 None, "autopilot: the vehicle went silent", None, None))
+    out = report(con)
+    assert "baseline: 1/1 landed" in out
+    assert "1 flight(s) not flown to an outcome" in out and json.dumps(key, sort_keys=True) in out
