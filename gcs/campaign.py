@@ -196,9 +196,11 @@ def report(con: sqlite3.Connection, col_axis="controller.variant") -> str:
         js = [J for p, s, r, J, v in rows if str(p.get(col_axis, "-")) == c]
         ok = sum(s for p, s, r, J, v in rows if str(p.get(col_axis, "-")) == c)
         lines.append(f"{c:>12s}: {ok}/{len(js)} landed, J_total = {sum(js):,.1f}, mean J = {sum(js) / len(js):,.1f}")
-    errors = [json.loads(k) for (k,) in con.execute("SELECT key FROM flights WHERE error IS NOT NULL")]
+    errors = [json.loads(k) for (k,) in
+              con.execute("SELECT key FROM flights WHERE error IS NOT NULL")]
     if errors:
-        lines.append(f"\n{len(errors)} flight(s) not flown to an outcome (the stack failed; '-' above,"
-                     " not in the totals); `gcs campaign` with the same file flies them again:")
+        lines.append(f"\n{len(errors)} flight(s) not flown to an outcome (the stack failed; '-'"
+                     " above, not in the totals); `gcs campaign` with the same file flies them"
+                     " again:")
         lines += [f"  {json.dumps(p, sort_keys=True)}" for p in errors]
     return "\n".join(lines)

@@ -22,7 +22,8 @@ def integrity_note(ig: dict, connect: bool) -> str:
     if ig.get("complete") or connect:
         return ""
     ended = set(ig.get("end_of_stream", []))
-    return "; log integrity: no end of stream from " + ", ".join(sorted({"vehicle", "autopilot"} - ended))
+    missing = sorted({"vehicle", "autopilot"} - ended)
+    return "; log integrity: no end of stream from " + ", ".join(missing)
 
 
 def scenario_from_args(a) -> dict:

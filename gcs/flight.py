@@ -218,7 +218,8 @@ class Flight:
                                   f" {silent:.1f} s)")
             hb = self.gs.last_heartbeat
             if hb and time.monotonic() - hb > SILENCE_S:
-                raise FlightError(f"the autopilot went silent (no HEARTBEAT for {SILENCE_S:.0f} s)")
+                raise FlightError(f"the autopilot went silent (no HEARTBEAT for"
+                                  f" {SILENCE_S:.0f} s)")
 
     def _stop_stack(self) -> None:
         if self.stack is not None:

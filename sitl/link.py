@@ -53,7 +53,9 @@ class DelayLine:
         if self.loss > 0.0 and unit_hash(self.seed, key, self.salt + 1) < self.loss:
             self.lost += 1
             return
-        extra = self.jitter * unit_hash(self.seed, key, self.salt + 2) if self.jitter > 0.0 else 0.0
+        extra = 0.0
+        if self.jitter > 0.0:
+            extra = self.jitter * unit_hash(self.seed, key, self.salt + 2)
         self._n += 1
         bisect.insort(self._due, (t_sent + self.delay + extra, self._n, value))
 
@@ -93,7 +95,8 @@ class SensorPath:
         return self.line.lost
 
     def deliver(self, t_us: int, frame: bytes, now: float) -> list[tuple[int, bytes]]:
-        """Put the sample of t_us on the line; the (t_us, frame) delivered at `now`, oldest first."""
+        """Put the sample of t_us on the line; returns the (t_us, frame) delivered at `now`,
+        oldest first."""
         if self.direct:
             self.delivered += 1
             return [(t_us, frame)]

@@ -112,7 +112,8 @@ class Vehicle:
         self.sensors = SensorPath(ln["sensor_delay_ms"] * 1e-3, ln["sensor_jitter_ms"] * 1e-3,
                                   ln["sensor_loss"], seed)
         self._delay_us = round(ln["esc_delay_ms"] * 1e3)
-        self._outstanding: dict[int, tuple[bytes, int]] = {}   # lockstep: t_us -> (frame, delivered)
+        # lockstep: sample t_us -> (frame, its delivery [us]), awaiting an answer
+        self._outstanding: dict[int, tuple[bytes, int]] = {}
         self._delivered_at: dict[int, int] = {}                # sample t_us -> its delivery [us]
         self.judge = Judge(Rules.from_episode(scenario["episode"]))
         self.t = 0.0
@@ -157,8 +158,9 @@ class Vehicle:
         if o.done and not self._ended:
             self._ended = True
             self.pub.flush()
-            self.pub.put("vehicle/episode", self.t, {"event": "end", "episode": self.episode,
-                                                     "info": o.to_dict(), "link": self.link_counts()})
+            self.pub.put("vehicle/episode", self.t, {
+                "event": "end", "episode": self.episode, "info": o.to_dict(),
+                "link": self.link_counts()})
             if self.lockstep:
                 self.paused = True
 

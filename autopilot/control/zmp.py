@@ -35,12 +35,13 @@ Readings of Algorithm 1 that the text leaves open (each is a parameter or a flag
   filter came back). Consequence: d_norm = 0 on the first contact cycle, so with 1-2 legs the
   latch engages at once (Mode 2 snap); Mode 1 acts when the filtered ZMP leaves the polygon
   before that, after a bounce has released the latch, or without the latch (`no_rules`).
-  Starting the filter at the first estimate instead does not change that: at a one-leg
-  touchdown (60°, 1.5 m/s, seed 7) the raw estimate sat at x = -0.01 to -0.23 m for 0.2 s while
-  the touching foot, where the true ZMP is, was at -0.24 m (Eq. 5 takes the commanded rotor
-  torques, and the ESC lags the snap's reverse thrust), inside the polygon either way. The raw estimate is clamped to |x|, |y| <= ZMP_CLAMP (1 m ≈ 4 l,
-  beyond which every barrier is saturated anyway); not in the paper, a guard like the
-  "early-exit hardware saturation guard" of the tanh barrier.
+  Starting the filter at the first estimate with F_z >= 2 N instead (tried) does not change
+  that: at a one-leg touchdown (60°, 1.5 m/s, seed 7) the raw estimate sat at x = -0.01 to
+  -0.23 m for 0.2 s while the touching foot, where the true ZMP is, was at -0.24 m (Eq. 5 takes
+  the commanded rotor torques, and the ESC lags the snap's reverse thrust): inside the polygon.
+  The raw estimate is clamped to |x|, |y| <= ZMP_CLAMP (1 m ≈ 4 l, beyond which every barrier
+  is saturated anyway); not in the paper, a guard like the "early-exit hardware saturation
+  guard" of the tanh barrier.
 * With Table 1's h = 0.127 the FHAN is linear for any ZMP (see `filters`): a critically damped
   2nd-order filter at 1/h ≈ 7.9 rad/s. The penetration rate (line 14) is the chain rule of A23
   applied to the FHAN's rate output.

@@ -1,4 +1,4 @@
-"""Campaign results: the heatmaps (one panel per controller, cells summed over the other axes) and the report."""
+"""Campaign results: the heatmaps (a panel per controller, other axes summed) and the report."""
 from __future__ import annotations
 
 import json
