@@ -48,6 +48,12 @@ def _norm(x: np.ndarray) -> float:
     return math.sqrt(float(x.dot(x)))
 
 
+def _approach(direction: np.ndarray, speed: float, p: np.ndarray) -> dict:
+    """The final approach's state: its unit line and speed, the ramp's speed and acceleration,
+    the reference point on the line, the speed trim."""
+    return {"dir": direction, "speed": speed, "v": 0.0, "a": 0.0, "p": p.copy(), "trim": 0.0}
+
+
 @dataclass
 class Item:
     command: int
@@ -148,8 +154,7 @@ class Modes:
         self._phase = "hold"
 
     def _start_landing(self, p, direction: np.ndarray, speed: float, gate) -> None:
-        self._approach = {"dir": direction / np.linalg.norm(direction), "speed": speed,
-                          "v": 0.0, "a": 0.0, "p": p.copy(), "trim": 0.0}
+        self._approach = _approach(direction / np.linalg.norm(direction), speed, p)
         self._phase = "descend"
         self.s.landed_state = d.MAV_LANDED_STATE_LANDING
 
@@ -157,13 +162,12 @@ class Modes:
         speed = float(item.params[0])
         direction = np.array(flip(item.params[1:4]))
         direction /= np.linalg.norm(direction)
-        # the gate: far enough up the approach line to reach the impact speed (plus a margin)
         # the gate: far enough up the line to reach the speed and then hold it for
         # APPROACH_HOLD_S, so the speed loop has settled at impact
         standoff = max(1.5, speed * speed / (2 * APPROACH_ACCEL) + APPROACH_HOLD_S * speed)
         touchdown = item.p_world
         self._target = touchdown - direction * standoff
-        self._approach = {"dir": direction, "speed": speed, "v": 0.0, "a": 0.0, "p": self._target.copy(), "trim": 0.0}
+        self._approach = _approach(direction, speed, self._target)
         self._phase = "to_gate"
 
     def _goto(self, p: np.ndarray, target: np.ndarray, v: np.ndarray, speed: float, dt: float) -> bool:

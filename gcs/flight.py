@@ -195,6 +195,7 @@ class Flight:
     def _fly(self) -> dict:
         announced = False
         last_n, truth = -1, PeerClock()        # the vehicle's telemetry on the bus
+        last_hb, autopilot = 0.0, PeerClock()  # the autopilot's HEARTBEAT on the GCS link
         while True:
             self._check_alive()
             self.gs.poll(0.05)
@@ -217,7 +218,10 @@ class Flight:
                 raise FlightError(f"the vehicle went silent at t = {t:.3f} s (no telemetry for"
                                   f" {silent:.1f} s)")
             hb = self.gs.last_heartbeat
-            if hb and time.monotonic() - hb > SILENCE_S:
+            if hb != last_hb:
+                last_hb = hb
+                autopilot.heard()
+            if hb and autopilot.look() > SILENCE_S:
                 raise FlightError(f"the autopilot went silent (no HEARTBEAT for"
                                   f" {SILENCE_S:.0f} s)")
 

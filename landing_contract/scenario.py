@@ -190,12 +190,12 @@ def validate(s: dict, where: str = "scenario") -> None:
     for key in ("esc_delay_ms", "esc_jitter_ms", "sensor_delay_ms", "sensor_jitter_ms"):
         if not 0.0 <= ln[key] <= 100.0:
             raise ScenarioError(f"{where}: 'link.{key}' must be in [0, 100] ms, not {ln[key]}")
-    if not s["episode"]["max_range_m"] > 0.0:
-        raise ScenarioError(f"{where}: 'episode.max_range_m' must be a distance > 0 m")
     for key in ("actuator_loss", "sensor_loss"):
         if not 0.0 <= ln[key] < 1.0:
             raise ScenarioError(f"{where}: 'link.{key}' must be a probability in [0, 1),"
                                 f" not {ln[key]}")
+    if not s["episode"]["max_range_m"] > 0.0:
+        raise ScenarioError(f"{where}: 'episode.max_range_m' must be a distance > 0 m")
 
 
 def load(path: str | Path) -> dict:

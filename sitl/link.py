@@ -61,10 +61,8 @@ class DelayLine:
 
     def pop_due(self, now: float, eps: float = 1e-9):
         """The newest value whose due time has come (older due ones are superseded), or None."""
-        out = None
-        while self._due and self._due[0][0] <= now + eps:
-            out = self._due.pop(0)[2]
-        return out
+        due = self.pop_all_due(now, eps)
+        return due[-1] if due else None
 
     def pop_all_due(self, now: float, eps: float = 1e-9) -> list:
         """Every value whose due time has come, in the order they fall due."""

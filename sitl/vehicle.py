@@ -191,7 +191,7 @@ class Vehicle:
         while out and next(iter(out.values()))[1] + d_us <= now_us:
             got = False
             for m in self._receive():
-                if self._outstanding.pop(m.time_usec, None) is not None:
+                if out.pop(m.time_usec, None) is not None:
                     self._queue(m)
                     got = True
             if got:
