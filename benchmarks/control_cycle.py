@@ -22,6 +22,12 @@ and the HIL decoding of one sensor datagram (pymavlink and `hil.SensorAssembler`
 `autopilot.hil.SampleDecoder` now). `--compare DIR` loads the `autopilot` package of another
 checkout (e.g. an older copy) as well, alternates rounds between the two and prints the ratios,
 so both are measured under the same load. Figures only; nothing is asserted.
+
+The replay is open-loop: it measures today's controller only while that controller, fed the
+recorded samples, commands what was flown. The recording holds the commands too, and every run
+says whether the replay reproduced them; after a controller change it says STALE, and
+`--record` re-flies the two flights (a recording made before the change had the replay run the
+bounded allocation and OSQP in 90 % of the cycles, which the flight itself did in 18 %).
 """
 from __future__ import annotations
 
@@ -72,6 +78,8 @@ def load_flights() -> dict:
     out = {}
     for name in FLIGHTS:
         out[name] = {k: z[f"{name}_{k}"] for k in ("t_us", "imu", "odo", "switches", "mission", "home")}
+        if f"{name}_thrust" in z:                      # the commands flown (recordings since 2026-12)
+            out[name]["thrust"] = z[f"{name}_thrust"]
     return out
 
 
@@ -174,10 +182,13 @@ def fly(pkg, variant: str, flight: dict, samples: list) -> dict:
     upd, clock = ctl.update, time.perf_counter
     last = [0.0]
 
+    thrust = []
+
     def timed_update(x):
         t0 = clock()
         out = upd(x)
         last[0] = clock() - t0
+        thrust.append((x.est.t, out.thrust))
         return out
 
     ctl.update = timed_update
@@ -191,7 +202,34 @@ def fly(pkg, variant: str, flight: dict, samples: list) -> dict:
         u_us[k] = last[0]
         phase[k] = s.switches != 0
     hist = ap.cycle_hist
-    return {"update": (u_us * 1e6, phase), "cycle": (c_us * 1e6, phase), "window": hist}
+    return {"update": (u_us * 1e6, phase), "cycle": (c_us * 1e6, phase), "window": hist,
+            "thrust": thrust}
+
+
+def replay_check(flight: dict, thrust: list) -> str:
+    """Whether the replay commanded what the recorded flight did: a replay is only a measure of
+    today's controller if, fed the same samples, it flies the same (a stale recording drives the
+    controller open-loop into states the flight never had, e.g. saturated allocations)."""
+    rec = flight.get("thrust")
+    if rec is None:
+        return "the recording has no commands to check against (re-record with --record)"
+    by_t = {round(t, 6): F for t, F in thrust}
+    dev, worst_t, n = 0.0, None, 0
+    for t_us, F in zip(flight["t_us"].tolist(), rec.tolist()):
+        mine = by_t.get(round(t_us * 1e-6, 6))
+        if mine is None or math.isnan(F[0]):
+            continue
+        n += 1
+        d_max = max(abs(a - b) for a, b in zip(mine, F))
+        if d_max > dev:
+            dev, worst_t = d_max, t_us * 1e-6
+    if n == 0:
+        return "no cycle of the replay matches a recorded command (re-record with --record)"
+    if dev <= 1e-6:
+        return f"replays its recorded flight ({n} cycles, max |ΔF| {dev:.1e} N)"
+    return (f"STALE: differs from its recorded flight by up to {dev:.3g} N (first worst at "
+            f"t = {worst_t:.3f} s); the controller changed since the recording, so these figures "
+            f"are of states it no longer flies: re-record with --record")
 
 
 def hist_percentile(h: np.ndarray, q: float) -> float:
@@ -242,11 +280,29 @@ def record() -> int:
             z = np.load(rec)
             print(f"{name}: {r.outcome.reason}, {len(z['t_us'])} cycles")
             arrays.update({f"{name}_{k}": z[k] for k in ("t_us", "imu", "odo", "switches", "mission", "home")})
+            cmd = logged_thrust(Path(tmp, f"{name}.mcap"))
+            arrays[f"{name}_thrust"] = np.array([cmd.get(round(t * 1e-6, 6), [math.nan] * 4)
+                                                 for t in z["t_us"].tolist()], dtype=float)
     del os.environ["AUTOPILOT_RECORD"]
     DATA.parent.mkdir(exist_ok=True)
     np.savez_compressed(DATA, **arrays)
     print(f"wrote {DATA} ({DATA.stat().st_size / 1e6:.2f} MB)")
     return 0
+
+
+def logged_thrust(log: Path) -> dict[float, list]:
+    """t -> thrust_cmd of every autopilot/control sample in a flight's MCAP log."""
+    import json
+
+    from mcap.reader import make_reader
+
+    out = {}
+    with open(log, "rb") as f:
+        for _s, ch, m in make_reader(f).iter_messages(topics=None):
+            if ch.topic.endswith("/autopilot/control"):
+                s = json.loads(m.data)
+                out[round(s["t"], 6)] = s["thrust_cmd"]
+    return out
 
 
 # -- main -----------------------------------------------------------------------------------------
@@ -302,6 +358,9 @@ def main(argv=None) -> int:
                 row += "".join(f" {med[(k, 'now')] / med[(k, 'base')]:14.2f}" if med[(k, 'base')] else f" {'-':>14s}"
                                for k in cols)
             print(row)
+    for c in controllers:
+        if c in flights:
+            print(f"replay check, {c}: {replay_check(flights[c], res[('now', c)][0]['thrust'])}")
     grams = datagrams(flights["proposed"])
     dec = {v: min(decode_cost(pkg, grams) for _ in range(a.rounds)) for v, pkg in versions.items()}
     line = "HIL decoding of one sensor datagram: " + ", ".join(f"{v} {us:.1f} µs" for v, us in dec.items())
