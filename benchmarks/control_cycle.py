@@ -49,6 +49,9 @@ from landing_contract.mavlink import incline_landing as d
 DATA = Path(__file__).with_name("data") / "control_cycle.npz"
 FLIGHTS = ("proposed", "baseline")             # recorded; the other variants fly "proposed"'s
 PHASES = ("flight", "contact")
+# A replay on another CPU may differ in the last bits (numpy and OpenBLAS pick their kernels by
+# CPU); a controller changed since the recording differs by far more than this [N].
+REPLAY_TOL_N = 1e-4
 
 
 def load_autopilot(root: str | None, alias: str):
@@ -225,7 +228,7 @@ def replay_check(flight: dict, thrust: list) -> str:
             dev, worst_t = d_max, t_us * 1e-6
     if n == 0:
         return "no cycle of the replay matches a recorded command (re-record with --record)"
-    if dev <= 1e-6:
+    if dev <= REPLAY_TOL_N:
         return f"replays its recorded flight ({n} cycles, max |ΔF| {dev:.1e} N)"
     return (f"STALE: differs from its recorded flight by up to {dev:.3g} N (first worst at "
             f"t = {worst_t:.3f} s); the controller changed since the recording, so these figures "
@@ -255,6 +258,25 @@ def decode_cost(pkg, grams: list[bytes]) -> float:
         for m in mav.parse_buffer(g) or []:
             asm.add(m)
     return (clock() - t0) / len(grams) * 1e6
+
+
+def machine_reference(rounds: int = 3) -> tuple[float, float]:
+    """This machine's speed at what the cycle is made of, to compare figures across machines:
+    (ns per pure-Python float multiply-add in a loop, µs per small numpy call, a 30x30
+    matrix-vector product)."""
+    clock = time.perf_counter
+    best_py = best_np = math.inf
+    V, x = np.ones((30, 30)), np.ones(30)
+    for _ in range(rounds):
+        acc, a, t0 = 0.0, 1.000001, clock()
+        for _k in range(200_000):
+            acc = acc * a + 1.0
+        best_py = min(best_py, (clock() - t0) / 200_000 * 1e9)
+        t0 = clock()
+        for _k in range(20_000):
+            np.dot(x, V)
+        best_np = min(best_np, (clock() - t0) / 20_000 * 1e6)
+    return best_py, best_np
 
 
 # -- recording ------------------------------------------------------------------------------------
@@ -367,6 +389,9 @@ def main(argv=None) -> int:
     if a.compare:
         line += f" (ratio {dec['now'] / dec['base']:.2f})"
     print(line)
+    py_ns, np_us = machine_reference(a.rounds)
+    print(f"this machine: {py_ns:.1f} ns per pure-Python multiply-add, {np_us:.2f} µs per "
+          f"30x30 numpy matrix-vector product (to compare figures measured on other machines)")
     return 0
 
 
