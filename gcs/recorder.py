@@ -17,6 +17,7 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 from landing_contract import bus
+from landing_contract.host import host_info
 from landing_contract.ports import Ports
 
 LIBRARY = "incline-sitl recorder"
@@ -68,6 +69,7 @@ class Recorder:
         self.eos: dict[str, dict] = {}
         self.t_latest = 0.0
         self.events: list[dict] = []
+        self.host = host_info()          # here, not at close: a dead stack's stop stays quick
         self._event_cv = threading.Condition(self._lock)
         self.closed = False
         self._mav_channel = self.w.register_channel(
@@ -185,6 +187,7 @@ class Recorder:
             for k, v in (metadata or {}).items():
                 meta[k] = v if isinstance(v, str) else json.dumps(v)
             self.w.add_metadata("flight", meta)
+            self.w.add_metadata("host", self.host)
         self.w.add_metadata("integrity", {k: json.dumps(v) for k, v in self.integrity().items()})
         self.w.finish()
         self._f.close()

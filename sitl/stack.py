@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from landing_contract.host import reproducible_math
 from landing_contract.ports import RUN_DIR, Ports
 
 
@@ -51,7 +52,7 @@ class Stack:
         acmd = [py, "-m", "autopilot", "--instance", str(self.instance), "--clock", self.clock,
                 "--controller", self.controller, "--params", json.dumps(self.params)]
         RUN_DIR.mkdir(parents=True, exist_ok=True)
-        env = {**SINGLE_THREADED_MATH, **os.environ}
+        env = {**SINGLE_THREADED_MATH, **reproducible_math(), **os.environ}
         for name, cmd in (("vehicle", vcmd), ("autopilot", acmd)):
             err = open(self.errfile(name), "w")
             self.procs[name] = subprocess.Popen(

@@ -77,6 +77,7 @@ COM_OFFSET = [0.1, 0.0, -0.03]
 # lands (see the module docstring); both with their defaults
 STEEP = {"incline_deg": 45.0, "impact_speed": 5.0}
 STEEP_SEEDS = (2, 3, 4, 5, 1, 6, 7, 8, 9, 10)
+NONE_FOUND = "no seed where baseline tips over and proposed lands (outcomes flown: {})"
 
 
 def scenario(variant: str, **sections) -> dict:
@@ -208,7 +209,7 @@ def test_mass_estimate_within_3_percent(hover, variant):
 def test_baseline_tips_over_on_a_steep_incline(steep):
     """§3.2, Task 1: unconditional symmetric reverse thrust at a fast one-leg touchdown on a
     steep high-friction incline rolls the vehicle over its downhill legs."""
-    assert steep["seed"] is not None, f"no seed where baseline tips and proposed lands: {steep['flown']}"
+    assert steep["seed"] is not None, NONE_FOUND.format(steep["flown"])
     b = steep["baseline"]
     assert not b.outcome.success and b.outcome.reason == "tilt", b.outcome
     assert impact_speed(b) == pytest.approx(STEEP["impact_speed"], rel=0.1)
@@ -217,7 +218,7 @@ def test_baseline_tips_over_on_a_steep_incline(steep):
 @pytest.mark.timeout(900)
 def test_proposed_lands_where_baseline_tips_over(steep):
     """§3.2: on the same incline, at the same commanded impact speed and plant draw."""
-    assert steep["seed"] is not None, f"no seed where baseline tips and proposed lands: {steep['flown']}"
+    assert steep["seed"] is not None, NONE_FOUND.format(steep["flown"])
     p = steep["proposed"]
     assert impact_speed(p) == pytest.approx(STEEP["impact_speed"], rel=0.1), p.outcome.v_impact
     assert p.outcome.success, p.outcome

@@ -127,6 +127,7 @@ def test_log_has_channels_schemas_and_metadata(two_flights):
     assert json.loads(flight["scenario"])["seed"] == 11 and flight["seed"] == "11"
     assert json.loads(flight["outcome"])["success"] is True and "version" in flight
     assert json.loads(meta["integrity"]["complete"]) is True
+    assert meta["host"]["numpy"] and meta["host"]["cpu"] and "math_env" in meta["host"]
 
 
 def test_gcs_score_cli_prints_per_flight_rows_and_total(two_flights):

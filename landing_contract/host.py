@@ -1,0 +1,90 @@
+"""The machine a flight ran on: its CPU-dependent kernel choices, pinned, and what logs record.
+
+`reproducible_math` is the environment `sitl.stack` gives the vehicle and the autopilot;
+`host_info` is the `host` metadata record of every flight log (gcs/recorder.py), so that a
+figure can be traced to the machine and library versions that produced it.
+"""
+from __future__ import annotations
+
+import functools
+import os
+import platform
+
+
+def _x86_flags() -> set[str]:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return set()
+
+
+def reproducible_math() -> dict[str, str]:
+    """Kernel choices that would otherwise follow the CPU model, pinned for the stack's processes.
+
+    A lockstep flight is bit-identical on one machine, but numpy and OpenBLAS pick their kernels
+    by CPU at import, and the last bits they produce feed a chaotic landing: the same seed landed
+    on one machine and tipped over on another. Measured on one (AMD EPYC, AVX2) machine: OpenBLAS's
+    Sandybridge kernels instead of its Haswell ones change the README flight's J in the fourth
+    digit (17.0854 -> 17.0697), and so does glibc's libm without its FMA variants (GLIBC_TUNABLES:
+    17.4699). So on an x86-64 CPU with AVX2 and FMA, OpenBLAS runs its Haswell kernels and numpy
+    its AVX2 (X86_V3) loops, never AVX-512 ones, which should give the same arithmetic on every
+    such CPU (glibc's libm picks its FMA variants on all of them). These are that machine's own
+    choices, so its flights are unchanged; not yet compared on a second CPU model. A value set
+    by the user wins."""
+    flags = _x86_flags()
+    if not {"avx2", "fma"} <= flags:
+        return {}
+    env = {"OPENBLAS_CORETYPE": "Haswell"}
+    try:
+        from numpy._core._multiarray_umath import __cpu_dispatch__
+    except ImportError:                      # numpy < 2
+        try:
+            from numpy.core._multiarray_umath import __cpu_dispatch__
+        except ImportError:
+            return env
+    above = [f for f in __cpu_dispatch__ if "AVX512" in f or f == "X86_V4"]
+    if above:
+        env["NPY_DISABLE_CPU_FEATURES"] = " ".join(above)
+    return env
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+@functools.cache
+def _host_info() -> tuple:
+    return tuple(_read_host().items())
+
+
+def host_info() -> dict[str, str]:
+    """CPU, core count, Python and the numeric libraries' versions, and the math environment
+    (read once per process: the package look-ups take ~0.2 s)."""
+    return dict(_host_info())
+
+
+def _read_host() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"machine": platform.machine(), "cpu": _cpu_model(), "cores": str(os.cpu_count()),
+           "python": platform.python_version()}
+    for pkg in ("numpy", "pybullet", "osqp"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = "not installed"
+    env = {**reproducible_math(), **{k: v for k, v in os.environ.items()
+                                     if k in ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES")}}
+    out["math_env"] = " ".join(f"{k}={v}" for k, v in sorted(env.items())) or "-"
+    return out
