@@ -46,12 +46,13 @@ tests were written:
   second: `baseline` 30/54, `proposed` 34/54; at 45° and seeds 2, 4, 5, impact speeds 4.8 to
   5.2 m/s: `baseline` lands 5 of 15, `proposed` 10 of 15). So the regression test keeps the
   sweep, not one draw: it flies seeds in a fixed order at 45°/5 m/s and requires a seed where
-  `baseline` tips over and `proposed`, on the same plant draw, lands (the first is seed 2 on
-  the second machine, seed 3 on the first; with the rates above, ten seeds without one would
-  happen about once in 200 runs, and signals a regression). With a forward idle on the
-  approach the larger CoM-offset draws cannot descend fast (proposed.py, F_IDLE_LAND). Before
-  the approach reference was leashed (modes.py) its reference ran up to 16 m ahead and the
-  inner loop's z row reached -3600 m/s².
+  `baseline` tips over and `proposed`, on the same plant draw, lands. Such a seed came up in 3
+  of 6 seeds on the second machine (the first is seed 2) and in 1 of 6 on the first (seed 3);
+  at that lower rate twenty seeds without one would happen about 3 % of the time, at the
+  pooled rate (1 in 3) 0.03 %. Twenty without one signal a regression. With a forward idle
+  on the approach the larger CoM-offset draws cannot descend fast (proposed.py, F_IDLE_LAND).
+  Before the approach reference was leashed (modes.py) its reference ran up to 16 m ahead and
+  the inner loop's z row reached -3600 m/s².
 """
 from __future__ import annotations
 
@@ -76,7 +77,7 @@ COM_OFFSET = [0.1, 0.0, -0.03]
 # the steep sweep: seeds in this order at 45°, 5 m/s until `baseline` tips over where `proposed`
 # lands (see the module docstring); both with their defaults
 STEEP = {"incline_deg": 45.0, "impact_speed": 5.0}
-STEEP_SEEDS = (2, 3, 4, 5, 1, 6, 7, 8, 9, 10)
+STEEP_SEEDS = (2, 3, 4, 5, 1, *range(6, 21))
 NONE_FOUND = "no seed where baseline tips over and proposed lands (outcomes flown: {})"
 
 
@@ -205,7 +206,7 @@ def test_mass_estimate_within_3_percent(hover, variant):
     assert m_hat == pytest.approx(true_mass(log), rel=0.03)
 
 
-@pytest.mark.timeout(900)                   # the sweep's fixture: up to 20 flights
+@pytest.mark.timeout(1800)                  # the sweep's fixture: up to 40 flights
 def test_baseline_tips_over_on_a_steep_incline(steep):
     """§3.2, Task 1: unconditional symmetric reverse thrust at a fast one-leg touchdown on a
     steep high-friction incline rolls the vehicle over its downhill legs."""
@@ -215,7 +216,7 @@ def test_baseline_tips_over_on_a_steep_incline(steep):
     assert impact_speed(b) == pytest.approx(STEEP["impact_speed"], rel=0.1)
 
 
-@pytest.mark.timeout(900)
+@pytest.mark.timeout(1800)
 def test_proposed_lands_where_baseline_tips_over(steep):
     """§3.2: on the same incline, at the same commanded impact speed and plant draw."""
     assert steep["seed"] is not None, NONE_FOUND.format(steep["flown"])
