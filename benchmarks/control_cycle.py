@@ -2,6 +2,7 @@
 
     python -m benchmarks.control_cycle [--rounds N] [--controller NAME|all] [--compare DIR]
     python -m benchmarks.control_cycle --record        # re-fly the recorded flights
+    python -m benchmarks.control_cycle --check         # does the recording still reproduce?
 
 Replays the sensor stream of real lockstep flights (benchmarks/data/control_cycle.npz: the
 HIL_SENSOR and ODOMETRY wire fields and the landing-gear switches of every cycle of the default
@@ -327,6 +328,19 @@ def logged_thrust(log: Path) -> dict[float, list]:
     return out
 
 
+def check() -> int:
+    """Replay each recorded flight once with the controller that flew it; 0 if all reproduce."""
+    pkg = load_autopilot(None, "autopilot")
+    pkg.control.load_variants()
+    flights, bad = load_flights(), 0
+    for name in FLIGHTS:
+        run = fly(pkg, name, flights[name], samples_of(pkg, flights[name]))
+        verdict = replay_check(flights[name], run["thrust"])
+        bad += not verdict.startswith("replays")
+        print(f"replay check, {name}: {verdict}")
+    return 1 if bad else 0
+
+
 # -- main -----------------------------------------------------------------------------------------
 def stats(res: list[dict], key: str, ph: str) -> tuple[float, float]:
     if key == "window":
@@ -342,9 +356,13 @@ def main(argv=None) -> int:
     ap.add_argument("--controller", default="all")
     ap.add_argument("--compare", metavar="DIR", help="another checkout to measure against")
     ap.add_argument("--record", action="store_true", help="re-fly and store the input flights")
+    ap.add_argument("--check", action="store_true",
+                    help="only replay each recorded flight once; exit 1 unless each reproduces")
     a = ap.parse_args(argv)
     if a.record:
         return record()
+    if a.check:
+        return check()
     flights = load_flights()
     versions = {"now": load_autopilot(None, "autopilot")}
     if a.compare:
