@@ -11,15 +11,20 @@ import os
 import platform
 
 
-def _x86_flags() -> set[str]:
+def _cpuinfo(field: str) -> str | None:
+    """The first `field : value` line of /proc/cpuinfo (Linux), or None."""
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
-                if line.startswith("flags"):
-                    return set(line.split(":", 1)[1].split())
+                if line.startswith(field):
+                    return line.split(":", 1)[1].strip()
     except OSError:
         pass
-    return set()
+    return None
+
+
+def _x86_flags() -> set[str]:
+    return set((_cpuinfo("flags") or "").split())
 
 
 def reproducible_math() -> dict[str, str]:
@@ -53,14 +58,7 @@ def reproducible_math() -> dict[str, str]:
 
 
 def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+    return _cpuinfo("model name") or platform.processor() or "unknown"
 
 
 @functools.cache
