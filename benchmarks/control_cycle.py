@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import gc
 import importlib.util
+import json
 import math
 import os
 import sys
@@ -315,13 +316,11 @@ def record() -> int:
 
 def logged_thrust(log: Path) -> dict[float, list]:
     """t -> thrust_cmd of every autopilot/control sample in a flight's MCAP log."""
-    import json
-
     from mcap.reader import make_reader
 
     out = {}
     with open(log, "rb") as f:
-        for _s, ch, m in make_reader(f).iter_messages(topics=None):
+        for _s, ch, m in make_reader(f).iter_messages():
             if ch.topic.endswith("/autopilot/control"):
                 s = json.loads(m.data)
                 out[round(s["t"], 6)] = s["thrust_cmd"]

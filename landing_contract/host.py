@@ -1,6 +1,6 @@
 """The machine a flight ran on: its CPU-dependent kernel choices, pinned, and what logs record.
 
-`reproducible_math` is the environment `sitl.stack` gives the vehicle and the autopilot;
+`stack_math_env` is the environment `sitl.stack` gives the vehicle and the autopilot;
 `host_info` is the `host` metadata record of every flight log (gcs/recorder.py), so that a
 figure can be traced to the machine and library versions that produced it.
 """
@@ -57,21 +57,32 @@ def reproducible_math() -> dict[str, str]:
     return env
 
 
+#: Both processes do small linear algebra (30x30 at most) on a 1 kHz loop. A multi-threaded
+#: BLAS keeps worker threads spinning after each call: in real time the autopilot's took most
+#: of a core from the vehicle on a 2-core machine, the proposed cycle went from ~0.1 ms to
+#: 1.3 ms, the loop ran at ~500 Hz and the flight hit at 3.5 m/s instead of 0.8. Results are
+#: bit-identical either way (lockstep J unchanged). A value set by the user wins.
+SINGLE_THREADED_MATH = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def stack_math_env() -> dict[str, str]:
+    """The math environment of the stack's processes: single-threaded BLAS and the pinned
+    kernels, each overridden by the user's own value of that variable."""
+    return {k: os.environ.get(k, v) for k, v in {**SINGLE_THREADED_MATH,
+                                                  **reproducible_math()}.items()}
+
+
 def _cpu_model() -> str:
     return _cpuinfo("model name") or platform.processor() or "unknown"
-
-
-@functools.cache
-def _host_info() -> tuple:
-    return tuple(_read_host().items())
 
 
 def host_info() -> dict[str, str]:
     """CPU, core count, Python and the numeric libraries' versions, and the math environment
     (read once per process: the package look-ups take ~0.2 s)."""
-    return dict(_host_info())
+    return dict(_read_host())
 
 
+@functools.cache
 def _read_host() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -82,7 +93,5 @@ def _read_host() -> dict[str, str]:
             out[pkg] = version(pkg)
         except PackageNotFoundError:
             out[pkg] = "not installed"
-    env = {**reproducible_math(), **{k: v for k, v in os.environ.items()
-                                     if k in ("OPENBLAS_CORETYPE", "NPY_DISABLE_CPU_FEATURES")}}
-    out["math_env"] = " ".join(f"{k}={v}" for k, v in sorted(env.items())) or "-"
+    out["math_env"] = " ".join(f"{k}={v}" for k, v in sorted(stack_math_env().items()))
     return out

@@ -15,16 +15,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from landing_contract.host import reproducible_math
+from landing_contract.host import stack_math_env
 from landing_contract.ports import RUN_DIR, Ports
-
-
-#: Both processes do small linear algebra (30x30 at most) on a 1 kHz loop. A multi-threaded
-#: BLAS keeps worker threads spinning after each call: in real time the autopilot's took most
-#: of a core from the vehicle on a 2-core machine, the proposed cycle went from ~0.1 ms to
-#: 1.3 ms, the loop ran at ~500 Hz and the flight hit at 3.5 m/s instead of 0.8. Results are
-#: bit-identical either way (lockstep J unchanged). A value set by the user wins.
-SINGLE_THREADED_MATH = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 @dataclass
@@ -52,7 +44,7 @@ class Stack:
         acmd = [py, "-m", "autopilot", "--instance", str(self.instance), "--clock", self.clock,
                 "--controller", self.controller, "--params", json.dumps(self.params)]
         RUN_DIR.mkdir(parents=True, exist_ok=True)
-        env = {**SINGLE_THREADED_MATH, **reproducible_math(), **os.environ}
+        env = {**os.environ, **stack_math_env()}
         for name, cmd in (("vehicle", vcmd), ("autopilot", acmd)):
             err = open(self.errfile(name), "w")
             self.procs[name] = subprocess.Popen(

@@ -16,13 +16,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-from landing_contract.host import reproducible_math
+from landing_contract.host import stack_math_env
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_replays_reproduce_the_recorded_commands():
-    env = {**os.environ, **reproducible_math()}
+    env = {**os.environ, **stack_math_env()}
     r = subprocess.run([sys.executable, "-m", "benchmarks.control_cycle", "--check"], cwd=ROOT,
                        env=env, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stdout + r.stderr

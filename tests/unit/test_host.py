@@ -21,9 +21,16 @@ def test_avx2_fma_cpus_get_the_haswell_kernels_and_no_avx512_loops(monkeypatch):
     assert all("AVX512" in f or f == "X86_V4" for f in disabled)
 
 
+def test_the_users_own_value_wins(monkeypatch):
+    monkeypatch.setattr(host, "_x86_flags", lambda: {"avx2", "fma"})
+    monkeypatch.setenv("OPENBLAS_CORETYPE", "Sandybridge")
+    env = host.stack_math_env()
+    assert env["OPENBLAS_CORETYPE"] == "Sandybridge" and env["OPENBLAS_NUM_THREADS"] == "1"
+
+
 def test_numpy_imports_cleanly_under_the_pinned_environment():
     """numpy refuses to disable a baseline feature and warns about unknown ones: neither here."""
-    env = {**os.environ, **host.reproducible_math()}
+    env = {**os.environ, **host.stack_math_env()}
     code = "import numpy as np; print(np.ones((30, 30)) @ np.ones(30))"
     r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                        timeout=60)
