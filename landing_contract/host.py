@@ -88,7 +88,7 @@ def _read_host() -> dict[str, str]:
 
     out = {"machine": platform.machine(), "cpu": _cpu_model(), "cores": str(os.cpu_count()),
            "python": platform.python_version()}
-    for pkg in ("numpy", "pybullet", "osqp"):
+    for pkg in ("numpy", "numba", "llvmlite", "pybullet", "osqp"):
         try:
             out[pkg] = version(pkg)
         except PackageNotFoundError:

@@ -34,8 +34,7 @@ import numpy as np
 
 __all__ = [
     "fhan", "TrackingDifferentiator", "TustinLowPass2", "tustin_lowpass2_coefficients",
-    "etd1_coefficients", "etd2_coefficients", "etd2_step", "etd2_first_step", "etd1_scalar",
-    "etd2_scalar",
+    "etd1_coefficients", "etd2_coefficients", "etd2_step", "etd2_first_step",
 ]
 
 
@@ -257,32 +256,6 @@ def _phi12_scalar(z: float) -> tuple[float, float]:
     phi1 = em1 / z
     phi2 = _phi2_series(z) if -_PHI2_SERIES_Z < z < _PHI2_SERIES_Z else (em1 - z) / (z * z)
     return phi1, phi2
-
-
-_T0, _T1, _T2, _T3, _T4, _T5, _T6, _T7, _T8 = _PHI2_TAYLOR
-
-
-def etd2_scalar(a: float, dt: float) -> tuple[float, float, float]:
-    """`etd2_coefficients` for a float `a` (the adaptive laws' 1 kHz path): the same operations,
-    with `_phi2_series` unrolled (Horner in the same order)."""
-    z = a * dt
-    if z == 0.0:
-        phi1, phi2 = 1.0, 0.5
-    else:
-        em1 = math.expm1(z)
-        phi1 = em1 / z
-        if -_PHI2_SERIES_Z < z < _PHI2_SERIES_Z:
-            phi2 = ((((((((_T8 * z + _T7) * z + _T6) * z + _T5) * z + _T4) * z + _T3) * z + _T2)
-                     * z + _T1) * z + _T0)
-        else:
-            phi2 = (em1 - z) / (z * z)
-    return math.exp(z), dt * (phi1 + phi2), -dt * phi2
-
-
-def etd1_scalar(a: float, dt: float) -> tuple[float, float]:
-    """`etd1_coefficients` for a float `a`."""
-    z = a * dt
-    return math.exp(z), dt * (1.0 if z == 0.0 else math.expm1(z) / z)
 
 
 def _phi12_array(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -74,7 +74,8 @@ import numpy as np
 
 from landing_contract.airframe import Airframe
 
-from .filters import etd1_coefficients, etd1_scalar, etd2_coefficients, etd2_scalar
+from .filters import etd1_coefficients, etd2_coefficients
+from .jit import B1, F8, MAT, VEC, helper, kernel, types
 from .outer import DEFAULTS as OUTER_DEFAULTS
 from .outer import wrap_pi
 
@@ -119,6 +120,7 @@ _N_HIDDEN = 30
 _N_OUT = 6
 
 
+@helper
 def dynamic_neural_gain(c1: float, r_norm: float, z_b: float, k_safe: float, eta_s: float,
                         k_s: float) -> float:
     """Eq. 12: K_nn_eff = Z_B + M_safe tanh((ĉ1 + η_s tanh(k_s ‖r̄_c‖)) / M_safe)."""
@@ -155,23 +157,12 @@ class Mrac:
         self.config = config
         self.dt = float(dt)
         self.seed = int(seed)
-        # Both forcing terms are rank one, f_W = Φ gᵀ and f_V = s X Φᵀ, so ETD2's
-        # c_n f_n + c_{n-1} f_{n-1} is one (30x2)(2xk) product of the last two X, Φ, g.
         self._XX = np.zeros((2, 30))                    # rows X_nn at n, n-1
         self._PH = np.zeros((2, _N_HIDDEN))             # rows Φ at n, n-1
-        self._X = self._XX[0]
         self._phi = self._PH[0]
-        self._h = np.zeros(_N_HIDDEN)
-        # work arrays of `_adapt` (the same products as `Wa += PH.T @ C`, `V += (XX.T * c) @ PH`,
-        # written in place; the temporaries keep the layout numpy would give them)
-        self._PHT = self._PH.T
-        self._e4 = np.zeros(4)
-        self._C = np.zeros((2, 4))
-        self._dW = np.zeros((_N_HIDDEN, 4))
-        self._Xs = np.zeros((2, 30)).T                  # (30, 2), F-ordered like XX.T * c
-        self._Xs0, self._Xs1 = self._Xs.T               # its columns (contiguous)
-        self._X1 = self._XX[1]
-        self._dV = np.zeros((30, _N_HIDDEN))
+        self._prm = np.zeros(_N_PRM)                    # what `_mrac_cycle` reads
+        self._st = np.zeros(_N_ST)                      # ĉ1 and the multistep's memory
+        self._out = np.zeros(_N_OUT_K)
         self.configure(params)
         self.reset()
 
@@ -189,15 +180,24 @@ class Mrac:
                         s * p["GAMMA_W_RP"], s * p["GAMMA_W_RP"], s * p["GAMMA_W_YAW"])
         self._gw_act = (self.gamma_w[2], self.gamma_w[3], self.gamma_w[5])   # z, roll/pitch, yaw
         self.gamma_v = p["GAMMA_V"]
-        sig = p["SIGMA_C1"] if self.config.robust_bound else 0.0
-        self._c1_coef = etd2_coefficients(-sig, self.dt)
-        self._c1_coef1 = etd1_coefficients(-sig, self.dt)
-        # the per-cycle reads of `update`, read once here (configure runs on every PARAM_SET)
         cfg = self.config
-        self._gain = (p["Z_B"], p["K_SAFE"], p["ETA_S"], p["K_S"], p["K_Z"])
-        self._u1_full = p["U1_INNER_FULL"] >= 0.5
-        self._kappa = ({"dynamic": None, "static": p["KAPPA_STATIC"], "none": 0.0}[cfg.leakage])
-        self._leak_mx = p["NN_LEAK_MX"] >= 0.5
+        sig = p["SIGMA_C1"] if cfg.robust_bound else 0.0
+        prm = self._prm                                 # the kernel's reads, set on every PARAM_SET
+        prm[_LAM:_LAM + 4] = self.lam[2:]
+        prm[_KD:_KD + 4] = kd[2:]
+        prm[[_ZB, _KSAFE, _ETAS, _KS, _KZ]] = (p["Z_B"], p["K_SAFE"], p["ETA_S"], p["K_S"], p["K_Z"])
+        prm[[_GZ, _GRP, _GYAW, _GV]] = (*self._gw_act, self.gamma_v)
+        prm[_AMRAC] = p["ALPHA_MRAC"]
+        prm[_KAPPA_DYN] = float(cfg.leakage == "dynamic")
+        prm[_KAPPA] = {"dynamic": 0.0, "static": p["KAPPA_STATIC"], "none": 0.0}[cfg.leakage]
+        prm[_LEAK_MX] = float(p["NN_LEAK_MX"] >= 0.5)
+        prm[_U1_FULL] = float(p["U1_INNER_FULL"] >= 0.5)
+        prm[[_NN, _DYN_GAIN, _BOOST_ON, _ROBUST]] = (cfg.nn, cfg.dynamic_gain, cfg.contact_boost,
+                                                     cfg.robust_bound)
+        prm[[_GC1, _C1MAX]] = (p["GAMMA_C1"], p["C1_MAX"])
+        prm[[_C1E, _C1N, _C1P]] = etd2_coefficients(-sig, self.dt)
+        prm[[_C1E1, _C1C1]] = etd1_coefficients(-sig, self.dt)
+        prm[_DT] = self.dt
 
     def reset(self) -> None:
         """Back to the initial weights (seeded)."""
@@ -210,17 +210,11 @@ class Mrac:
             self.V = np.zeros((30, _N_HIDDEN))
         self._XX[:] = 0.0
         self._PH[:] = 0.0
-        self._g_prev = (0.0, 0.0, 0.0, 0.0)
-        self._sv_prev = 0.0
-        self.c1 = 0.0
-        self._c1_fprev = None
-        self._have_prev = False
-        self._boost_prev = False
+        self._st[:] = 0.0                               # ĉ1 = 0, no f_{n-1} yet
+        self._st[_V_NORM] = float(np.sqrt(np.vdot(self.V, self.V)))
         self.k_nn_eff = self.p["Z_B"]
         self.r_norm = 0.0
         self.r_bar = (0.0, 0.0, 0.0, 0.0)
-        self.w_norm = 0.0
-        self.v_norm = float(np.sqrt(np.vdot(self.V, self.V)))
         self.u_base = (0.0,) * 6
         self.nn_out = (0.0,) * 4                        # Ŵᵀ Φ on z, φ, θ, ψ (Eq. 13)
 
@@ -246,149 +240,240 @@ class Mrac:
         boost: the contact latch (Remark 1).
 
         Returns (u_nn3, τ_x, τ_y, τ_z): the z pseudo-acceleration of Eq. 15 [m/s²] and τ_mrac
-        of Eq. 14 [N m]. Then integrates Eq. 17-19 one step.
+        of Eq. 14 [N m]. Then integrates Eq. 17-19 one step (`_mrac_cycle`).
         """
-        cfg = self.config
-        phi, theta, psi = eta
-        sp, cp = math.sin(phi), math.cos(phi)
-        st, ct = math.sin(theta), math.cos(theta)
-        # Errors and the composite error on the actuated manifold.
-        e3 = eta_ref[0] - phi
-        e4 = eta_ref[1] - theta
-        e5 = wrap_pi(eta_ref[2] - psi)
-        wx, wy, wz = omega
-        a = sp * wy + cp * wz
-        ed3 = eta_ref_d[0] - (wx + a * st / ct)             # η̇ = T_eul⁻¹ ω
-        ed4 = eta_ref_d[1] - (cp * wy - sp * wz)
-        ed5 = eta_ref_d[2] - a / ct
-        lam = self.lam
-        rz = e_v[2] + lam[2] * e_p[2]                       # r̄_c = P (ė + Λ e)
-        r3 = ed3 + lam[3] * e3
-        r4 = ed4 + lam[4] * e4
-        r5 = ed5 + lam[5] * e5
-        nr = math.sqrt(rz * rz + r3 * r3 + r4 * r4 + r5 * r5)
-        self.r_norm = nr
+        e5 = wrap_pi(eta_ref[2] - eta[2])
+        res = _mrac_cycle(*e_p, *e_v, *p_ref, *v_ref, *a_ref, *eta_ref, *eta_ref_d, *eta_ref_dd,
+                          *eta, e5, *omega, mass, *inertia, pd_scale, bool(boost),
+                          self._prm, self._st, self._XX, self._PH, self.V, self._Wa, self._out)
+        (self.r_norm, rz, r3, r4, r5, y0, y1, y2, y3, self.k_nn_eff,
+         u2, u3, u4, u5) = self._out.tolist()
         self.r_bar = (rz, r3, r4, r5)
-
-        # Network output (Eq. 10, Φ = tanh(V̂ᵀ X_nn)).
-        if cfg.nn:
-            self._XX[1] = self._XX[0]                   # shift n -> n-1
-            self._PH[1] = self._PH[0]
-            X = self._X
-            X[:] = [*e_p, e3, e4, e5, *e_v, ed3, ed4, ed5, *p_ref, *eta_ref, *v_ref, *eta_ref_d,
-                    *a_ref, *eta_ref_dd]
-            phi_h = self._phi
-            np.dot(X, self.V, self._h)
-            np.tanh(self._h, phi_h)
-            y = np.dot(phi_h, self._Wa).tolist()            # Ŵᵀ Φ (z, φ, θ, ψ)
-        else:
-            y = (0.0,) * 4
-        self.nn_out = y
-        z_norm = math.sqrt(self.w_norm * self.w_norm + self.v_norm * self.v_norm)
-
-        # Eq. 12 and Eq. 11-13.
-        zb, k_safe, eta_s, k_s, k_z = self._gain
-        if cfg.dynamic_gain:
-            knn = dynamic_neural_gain(self.c1, nr, zb, k_safe, eta_s, k_s)
-        else:
-            knn = zb
-        self.k_nn_eff = knn
-        rob = k_z * (z_norm + zb)                          # u_rob = -rob r̄_c (Eq. 11)
-        kd = self.kd
-        u2 = (knn * kd[2] * pd_scale + rob) * rz + y[0]     # Eq. 13
-        u3 = (knn * kd[3] + rob) * r3 + y[1]
-        u4 = (knn * kd[4] + rob) * r4 + y[2]
-        u5 = (knn * kd[5] + rob) * r5 + y[3]
+        self.nn_out = (y0, y1, y2, y3)
         self.u_base = (0.0, 0.0, u2, u3, u4, u5)
-        u_nn3 = u2 if self._u1_full else y[0]              # Eq. 15's u_nn3 (see docstring)
+        return res
 
-        # Eq. 14: τ = Î (T_eul u_rot + Ṫ_eul η̇_ref).
-        pd_, td_, sd_ = eta_ref_d
-        ckin1 = -ct * td_ * sd_
-        ckin2 = -sp * pd_ * td_ + (-st * sp * td_ + ct * cp * pd_) * sd_
-        ckin3 = -cp * pd_ * td_ + (-st * cp * td_ - ct * sp * pd_) * sd_
-        ixx, iyy, izz = inertia
-        tau_x = ixx * (u3 - st * u5 + ckin1)
-        tau_y = iyy * (cp * u4 + ct * sp * u5 + ckin2)
-        tau_z = izz * (-sp * u4 + ct * cp * u5 + ckin3)
+    # the adaptive state the kernel carries from cycle to cycle (`_st`)
+    @property
+    def c1(self) -> float:
+        """ĉ1 (Eq. 19)."""
+        return float(self._st[_C1])
 
-        if cfg.nn:
-            self._adapt(rz, r3, r4, r5, nr, sp, cp, st, ct, mass, inertia,
-                        boost and cfg.contact_boost)
-        return u_nn3, tau_x, tau_y, tau_z
+    @property
+    def w_norm(self) -> float:
+        """‖Ŵ‖_F."""
+        return float(self._st[_W_NORM])
 
-    def _adapt(self, rz, r3, r4, r5, nr, sp, cp, st, ct, mass, inertia, boost) -> None:
-        """Eq. 17-19, one ETD2 step each."""
-        cfg, p, dt = self.config, self.p, self.dt
-        b = p["ALPHA_MRAC"] if boost else 1.0
-        if boost != self._boost_prev:                       # Γ jumps: restart the multistep
-            self._have_prev = False
-            self._boost_prev = boost
-        kappa = self._kappa                                 # static or none
-        if kappa is None:
-            kappa = self.c1 / self._gain[0]                 # κ = ĉ1 / Z_B
-        # M̂_x r̄_c = [m̂ r_z, T_eulᵀ Î T_eul r_rot] (x, y are zero).
-        ixx, iyy, izz = inertia
-        q1 = ixx * (r3 - st * r5)
-        q2 = iyy * (cp * r4 + ct * sp * r5)
-        q3 = izz * (-sp * r4 + ct * cp * r5)
-        m3 = q1
-        m4 = cp * q2 - sp * q3
-        m5 = -st * q1 + ct * sp * q2 + ct * cp * q3
-        gz, grp, gyaw = self._gw_act
-        g = (b * gz * mass * rz, b * grp * m3, b * grp * m4, b * gyaw * m5)   # Γ_W M̂_x r̄_c
-        gp = self._g_prev
-        sv = b * self.gamma_v * nr                           # Γ_V ‖r̄_c‖
-        lk = -kappa * nr * b                                 # leakage rate per unit Γ
-        # (equal rates give equal coefficients: Γ_W's z and yaw entries are equal by default)
-        if self._leak_mx:                                   # leakage weighted like the forcing
-            lz, lx, ly, lyaw = lk * gz * mass, lk * grp * ixx, lk * grp * iyy, lk * gyaw * izz
+    @property
+    def v_norm(self) -> float:
+        """‖V̂‖_F."""
+        return float(self._st[_V_NORM])
+
+
+# -- the compiled cycle ----------------------------------------------------------------------
+# `_prm`: the parameters, written by `Mrac.configure`
+(_LAM, _KD) = (0, 4)                                    # Λ, K_d on z, φ, θ, ψ (4 each)
+(_ZB, _KSAFE, _ETAS, _KS, _KZ, _GZ, _GRP, _GYAW, _GV, _AMRAC, _KAPPA_DYN, _KAPPA, _LEAK_MX,
+ _U1_FULL, _NN, _DYN_GAIN, _BOOST_ON, _ROBUST, _GC1, _C1MAX, _C1E, _C1N, _C1P, _C1E1, _C1C1,
+ _DT, _N_PRM) = range(8, 35)
+# `_st`: the adaptive scalars
+(_C1, _GP, _SVP, _C1FP, _HAVE_C1FP, _HAVE_PREV, _BOOST_PREV, _W_NORM, _V_NORM,
+ _N_ST) = (0, 1, 5, 6, 7, 8, 9, 10, 11, 12)
+_N_OUT_K = 14                                           # `_out`: see `Mrac.update`
+
+# ETD2 (Cox & Matthews 2002) coefficients for dx/dt = a x + f, a scalar: the operations of
+# `filters.etd2_coefficients`, its φ2 series unrolled (Horner in the same order).
+_PHI2_SERIES_Z = 0.1
+_T0, _T1, _T2, _T3, _T4, _T5, _T6, _T7, _T8 = (1.0 / math.factorial(k + 2) for k in range(9))
+
+
+@helper
+def etd2_scalar(a: float, dt: float) -> tuple[float, float, float]:
+    """(E, c_now, c_prev) of `filters.etd2_coefficients` for a float `a`."""
+    z = a * dt
+    if z == 0.0:
+        phi1, phi2 = 1.0, 0.5
+    else:
+        em1 = math.expm1(z)
+        phi1 = em1 / z
+        if -_PHI2_SERIES_Z < z < _PHI2_SERIES_Z:
+            phi2 = ((((((((_T8 * z + _T7) * z + _T6) * z + _T5) * z + _T4) * z + _T3) * z + _T2)
+                     * z + _T1) * z + _T0)
         else:
-            lz, lx, ly, lyaw = lk * gz, lk * grp, lk * grp, lk * gyaw
-        if self._have_prev:                                  # ETD2
-            ez, nz, pz = etd2_scalar(lz, dt)
-            er, nr_, pr = etd2_scalar(lx, dt)
-            eq, nq, pq = (er, nr_, pr) if ly == lx else etd2_scalar(ly, dt)
-            ey, ny, py = (ez, nz, pz) if lyaw == lz else etd2_scalar(lyaw, dt)
-            ev, nv, pv = etd2_scalar(lk * self.gamma_v, dt)
-        else:                                               # ETD1 start (no f_{n-1})
-            ez, nz = etd1_scalar(lz, dt)
-            er, nr_ = etd1_scalar(lx, dt)
-            eq, nq = (er, nr_) if ly == lx else etd1_scalar(ly, dt)
-            ey, ny = (ez, nz) if lyaw == lz else etd1_scalar(lyaw, dt)
-            ev, nv = etd1_scalar(lk * self.gamma_v, dt)
-            pz = pr = pq = py = pv = 0.0
-            self._have_prev = True
-        Wa, V = self._Wa, self.V
-        e4, C = self._e4, self._C
-        e4[0] = ez
-        e4[1] = er
-        e4[2] = eq
-        e4[3] = ey
-        C[0] = (g[0] * nz, g[1] * nr_, g[2] * nq, g[3] * ny)
-        C[1] = (gp[0] * pz, gp[1] * pr, gp[2] * pq, gp[3] * py)
-        np.multiply(Wa, e4, Wa)                             # Eq. 17: Ŵ <- E Ŵ + c_n f_n + c_p f_p
-        np.add(Wa, np.matmul(self._PHT, C, self._dW), Wa)
-        np.multiply(self._X, sv * nv, self._Xs0)            # Xs = XX.T * (c_n s_n, c_p s_{n-1})
-        np.multiply(self._X1, self._sv_prev * pv, self._Xs1)
-        np.multiply(V, ev, V)                               # Eq. 18
-        np.add(V, np.matmul(self._Xs, self._PH, self._dV), V)
-        self._g_prev, self._sv_prev = g, sv
+            phi2 = (em1 - z) / (z * z)
+    return math.exp(z), dt * (phi1 + phi2), -dt * phi2
 
-        # Eq. 19: dĉ1/dt = γ ‖r̄_c‖ - σ_c1 ĉ1.
-        f = p["GAMMA_C1"] * nr
-        if self._c1_fprev is None:
-            E, c = self._c1_coef1
-            c1 = E * self.c1 + c * f
-        else:
-            E, cn, cprev = self._c1_coef
-            c1 = E * self.c1 + cn * f + cprev * self._c1_fprev
-        self._c1_fprev = f
-        if cfg.robust_bound:
-            c1_max = p["C1_MAX"]
-            c1 = 0.0 if c1 < 0.0 else (c1_max if c1 > c1_max else c1)
-        self.c1 = c1
-        Wf = Wa.ravel()
-        Vf = V.ravel()
-        self.w_norm = math.sqrt(float(np.dot(Wf, Wf)))
-        self.v_norm = math.sqrt(float(np.dot(Vf, Vf)))
+
+@helper
+def etd1_scalar(a: float, dt: float) -> tuple[float, float]:
+    """(E, c) of `filters.etd1_coefficients` for a float `a`."""
+    z = a * dt
+    return math.exp(z), dt * (1.0 if z == 0.0 else math.expm1(z) / z)
+
+
+@helper
+def _adapt(rz, r3, r4, r5, nr, sp, cp, s_t, ct, mass, ixx, iyy, izz, boost, prm, st, XX, PH,
+           V, Wa):
+    """Eq. 17-19, one ETD2 step each."""
+    dt = prm[_DT]
+    b = prm[_AMRAC] if boost else 1.0
+    if boost != (st[_BOOST_PREV] >= 0.5):               # Γ jumps: restart the multistep
+        st[_HAVE_PREV] = 0.0
+        st[_BOOST_PREV] = 1.0 if boost else 0.0
+    c1 = st[_C1]
+    zb = prm[_ZB]
+    kappa = c1 / zb if prm[_KAPPA_DYN] >= 0.5 else prm[_KAPPA]   # κ = ĉ1 / Z_B, or static/none
+    # M̂_x r̄_c = [m̂ r_z, T_eulᵀ Î T_eul r_rot] (x, y are zero).
+    q1 = ixx * (r3 - s_t * r5)
+    q2 = iyy * (cp * r4 + ct * sp * r5)
+    q3 = izz * (-sp * r4 + ct * cp * r5)
+    m3 = q1
+    m4 = cp * q2 - sp * q3
+    m5 = -s_t * q1 + ct * sp * q2 + ct * cp * q3
+    gz, grp, gyaw, gv = prm[_GZ], prm[_GRP], prm[_GYAW], prm[_GV]
+    g0, g1, g2, g3 = b * gz * mass * rz, b * grp * m3, b * grp * m4, b * gyaw * m5  # Γ_W M̂_x r̄_c
+    sv = b * gv * nr                                     # Γ_V ‖r̄_c‖
+    lk = -kappa * nr * b                                 # leakage rate per unit Γ
+    if prm[_LEAK_MX] >= 0.5:                             # leakage weighted like the forcing
+        lz, lx, ly, lyaw = lk * gz * mass, lk * grp * ixx, lk * grp * iyy, lk * gyaw * izz
+    else:
+        lz, lx, ly, lyaw = lk * gz, lk * grp, lk * grp, lk * gyaw
+    if st[_HAVE_PREV] >= 0.5:                            # ETD2
+        ez, nz, pz = etd2_scalar(lz, dt)
+        er, nr_, pr = etd2_scalar(lx, dt)
+        eq, nq, pq = etd2_scalar(ly, dt)
+        ey, ny, py = etd2_scalar(lyaw, dt)
+        ev, nv, pv = etd2_scalar(lk * gv, dt)
+    else:                                                # ETD1 start (no f_{n-1})
+        ez, nz = etd1_scalar(lz, dt)
+        er, nr_ = etd1_scalar(lx, dt)
+        eq, nq = etd1_scalar(ly, dt)
+        ey, ny = etd1_scalar(lyaw, dt)
+        ev, nv = etd1_scalar(lk * gv, dt)
+        pz = pr = pq = py = pv = 0.0
+        st[_HAVE_PREV] = 1.0
+    # Eq. 17: Ŵ <- E Ŵ + c_n f_n + c_p f_{n-1}, f = Φ (Γ_W M̂_x r̄_c)ᵀ
+    cn0, cn1, cn2, cn3 = g0 * nz, g1 * nr_, g2 * nq, g3 * ny
+    cp0, cp1, cp2, cp3 = st[_GP] * pz, st[_GP + 1] * pr, st[_GP + 2] * pq, st[_GP + 3] * py
+    w = 0.0
+    for i in range(Wa.shape[0]):
+        p0, p1 = PH[0, i], PH[1, i]
+        x = ez * Wa[i, 0] + (p0 * cn0 + p1 * cp0)
+        Wa[i, 0] = x
+        w += x * x
+        x = er * Wa[i, 1] + (p0 * cn1 + p1 * cp1)
+        Wa[i, 1] = x
+        w += x * x
+        x = eq * Wa[i, 2] + (p0 * cn2 + p1 * cp2)
+        Wa[i, 2] = x
+        w += x * x
+        x = ey * Wa[i, 3] + (p0 * cn3 + p1 * cp3)
+        Wa[i, 3] = x
+        w += x * x
+    # Eq. 18: V̂ <- E V̂ + c_n f_n + c_p f_{n-1}, f = Γ_V ‖r̄_c‖ X_nn Φᵀ
+    s0, s1 = sv * nv, st[_SVP] * pv
+    v = 0.0
+    for i in range(V.shape[0]):
+        a0, a1 = XX[0, i] * s0, XX[1, i] * s1
+        for j in range(V.shape[1]):
+            x = ev * V[i, j] + (a0 * PH[0, j] + a1 * PH[1, j])
+            V[i, j] = x
+            v += x * x
+    st[_GP], st[_GP + 1], st[_GP + 2], st[_GP + 3], st[_SVP] = g0, g1, g2, g3, sv
+
+    # Eq. 19: dĉ1/dt = γ ‖r̄_c‖ - σ_c1 ĉ1.
+    f = prm[_GC1] * nr
+    if st[_HAVE_C1FP] < 0.5:
+        c1 = prm[_C1E1] * c1 + prm[_C1C1] * f
+        st[_HAVE_C1FP] = 1.0
+    else:
+        c1 = prm[_C1E] * c1 + prm[_C1N] * f + prm[_C1P] * st[_C1FP]
+    st[_C1FP] = f
+    if prm[_ROBUST] >= 0.5:
+        c1_max = prm[_C1MAX]
+        c1 = 0.0 if c1 < 0.0 else (c1_max if c1 > c1_max else c1)
+    st[_C1] = c1
+    st[_W_NORM] = math.sqrt(w)
+    st[_V_NORM] = math.sqrt(v)
+
+
+@kernel(types.UniTuple(F8, 4)(*([F8] * 36), B1, VEC, VEC, MAT, MAT, MAT, MAT, VEC))
+def _mrac_cycle(ep0, ep1, ep2, ev0, ev1, ev2, pr0, pr1, pr2, vr0, vr1, vr2, ar0, ar1, ar2,
+                phi_r, theta_r, psi_r, pd_, td_, sd_, phi_dd, theta_dd, psi_dd,
+                phi, theta, psi, e5, wx, wy, wz, mass, ixx, iyy, izz, pd_scale, boost,
+                prm, st, XX, PH, V, Wa, out):
+    """One cycle of Eq. 10-19 (see `Mrac.update`); the adaptive state in st, XX, PH, V, Wa."""
+    sp, cp = math.sin(phi), math.cos(phi)
+    s_t, ct = math.sin(theta), math.cos(theta)
+    # Errors and the composite error on the actuated manifold.
+    e3 = phi_r - phi
+    e4 = theta_r - theta
+    a = sp * wy + cp * wz
+    ed3 = pd_ - (wx + a * s_t / ct)                     # η̇ = T_eul⁻¹ ω
+    ed4 = td_ - (cp * wy - sp * wz)
+    ed5 = sd_ - a / ct
+    rz = ev2 + prm[_LAM] * ep2                          # r̄_c = P (ė + Λ e)
+    r3 = ed3 + prm[_LAM + 1] * e3
+    r4 = ed4 + prm[_LAM + 2] * e4
+    r5 = ed5 + prm[_LAM + 3] * e5
+    nr = math.sqrt(rz * rz + r3 * r3 + r4 * r4 + r5 * r5)
+
+    # Network output (Eq. 10, Φ = tanh(V̂ᵀ X_nn)).
+    nn = prm[_NN] >= 0.5
+    y0 = y1 = y2 = y3 = 0.0
+    if nn:
+        for i in range(XX.shape[1]):                    # shift n -> n-1
+            XX[1, i] = XX[0, i]
+        for j in range(PH.shape[1]):
+            PH[1, j] = PH[0, j]
+        X = XX[0]
+        X[0], X[1], X[2], X[3], X[4], X[5] = ep0, ep1, ep2, e3, e4, e5
+        X[6], X[7], X[8], X[9], X[10], X[11] = ev0, ev1, ev2, ed3, ed4, ed5
+        X[12], X[13], X[14], X[15], X[16], X[17] = pr0, pr1, pr2, phi_r, theta_r, psi_r
+        X[18], X[19], X[20], X[21], X[22], X[23] = vr0, vr1, vr2, pd_, td_, sd_
+        X[24], X[25], X[26], X[27], X[28], X[29] = ar0, ar1, ar2, phi_dd, theta_dd, psi_dd
+        ph = PH[0]
+        for j in range(V.shape[1]):
+            ph[j] = 0.0
+        for i in range(V.shape[0]):
+            xi = X[i]
+            for j in range(V.shape[1]):
+                ph[j] += xi * V[i, j]
+        for j in range(V.shape[1]):
+            p = math.tanh(ph[j])
+            ph[j] = p
+            y0 += p * Wa[j, 0]                          # Ŵᵀ Φ (z, φ, θ, ψ)
+            y1 += p * Wa[j, 1]
+            y2 += p * Wa[j, 2]
+            y3 += p * Wa[j, 3]
+    w_norm, v_norm = st[_W_NORM], st[_V_NORM]
+    z_norm = math.sqrt(w_norm * w_norm + v_norm * v_norm)
+
+    # Eq. 12 and Eq. 11-13.
+    zb = prm[_ZB]
+    c1 = st[_C1]
+    if prm[_DYN_GAIN] >= 0.5:
+        knn = dynamic_neural_gain(c1, nr, zb, prm[_KSAFE], prm[_ETAS], prm[_KS])
+    else:
+        knn = zb
+    rob = prm[_KZ] * (z_norm + zb)                      # u_rob = -rob r̄_c (Eq. 11)
+    u2 = (knn * prm[_KD] * pd_scale + rob) * rz + y0    # Eq. 13
+    u3 = (knn * prm[_KD + 1] + rob) * r3 + y1
+    u4 = (knn * prm[_KD + 2] + rob) * r4 + y2
+    u5 = (knn * prm[_KD + 3] + rob) * r5 + y3
+    u_nn3 = u2 if prm[_U1_FULL] >= 0.5 else y0          # Eq. 15's u_nn3 (see the docstring)
+
+    # Eq. 14: τ = Î (T_eul u_rot + Ṫ_eul η̇_ref).
+    ckin1 = -ct * td_ * sd_
+    ckin2 = -sp * pd_ * td_ + (-s_t * sp * td_ + ct * cp * pd_) * sd_
+    ckin3 = -cp * pd_ * td_ + (-s_t * cp * td_ - ct * sp * pd_) * sd_
+    tau_x = ixx * (u3 - s_t * u5 + ckin1)
+    tau_y = iyy * (cp * u4 + ct * sp * u5 + ckin2)
+    tau_z = izz * (-sp * u4 + ct * cp * u5 + ckin3)
+    out[0], out[1], out[2], out[3], out[4] = nr, rz, r3, r4, r5
+    out[5], out[6], out[7], out[8], out[9] = y0, y1, y2, y3, knn
+    out[10], out[11], out[12], out[13] = u2, u3, u4, u5
+    if nn:
+        _adapt(rz, r3, r4, r5, nr, sp, cp, s_t, ct, mass, ixx, iyy, izz,
+               boost and prm[_BOOST_ON] >= 0.5, prm, st, XX, PH, V, Wa)
+    return u_nn3, tau_x, tau_y, tau_z

@@ -40,6 +40,6 @@ def test_numpy_imports_cleanly_under_the_pinned_environment():
 
 def test_host_info_names_the_machine_and_the_libraries():
     info = host.host_info()
-    keys = {"machine", "cpu", "cores", "python", "numpy", "pybullet", "osqp", "math_env"}
+    keys = {"machine", "cpu", "cores", "python", "numpy", "numba", "llvmlite", "pybullet", "osqp", "math_env"}
     assert keys <= set(info)
     assert all(isinstance(v, str) and v for v in info.values())

@@ -174,3 +174,69 @@ def test_weights_layout_and_reset():
     m.reset()
     np.testing.assert_array_equal(m.V, v0)          # seeded initial V̂
     assert m.c1 == 0.0 and m.w_norm == 0.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_compiled_cycle_matches_the_equations_restated_in_numpy(seed):
+    """Eq. 10 (Φ = tanh(V̂ᵀ X_nn)), Eq. 17-18 (two ETD2 steps of the rank-one Hebbian forcing with
+    the dynamic leakage κ = ĉ1/Z_B) and Eq. 19, in plain numpy against `_mrac_cycle`."""
+    from autopilot.control.filters import etd1_coefficients, etd2_coefficients
+
+    rng = np.random.default_rng(seed)
+    m = Mrac(NOMINAL, P, MracConfig(), dt=DT, seed=seed)
+    lam = np.array(m.lam)
+    gw = np.array(m.gamma_w)
+    Wf = np.zeros((30, 6))                                  # Ŵ with its x, y columns
+    V = m.V.copy()
+    c1, f_prev, forcing_prev = 0.0, None, None
+    m_hat, I = 1.3, np.array(INERTIA)
+    for k in range(3):
+        e_p, e_v = rng.normal(0, 0.2, 3), rng.normal(0, 0.3, 3)
+        p_ref, v_ref, a_ref = rng.normal(0, 1, 3), rng.normal(0, 1, 3), rng.normal(0, 1, 3)
+        eta_ref, eta_d, eta_dd = rng.normal(0, 0.1, 3), rng.normal(0, 0.2, 3), rng.normal(0, 1, 3)
+        eta, omega = np.zeros(3), rng.normal(0, 0.2, 3)    # η = 0: T_eul = I, η̇ = ω
+        m.update(e_p.tolist(), e_v.tolist(), p_ref.tolist(), v_ref.tolist(), a_ref.tolist(),
+                 tuple(eta_ref), tuple(eta_d), tuple(eta_dd), tuple(eta), tuple(omega), m_hat,
+                 INERTIA, 1.0, False)
+        e_eta, ed_eta = eta_ref - eta, eta_d - omega
+        X = np.concatenate([e_p, e_eta, e_v, ed_eta, p_ref, eta_ref, v_ref, eta_d, a_ref, eta_dd])
+        r = np.concatenate([e_v, ed_eta]) + lam * np.concatenate([e_p, e_eta])
+        r[:2] = 0.0                                         # P = diag(0, 0, 1, 1, 1, 1)
+        nr = np.linalg.norm(r)
+        phi = np.tanh(V.T @ X)                              # Eq. 10
+        np.testing.assert_allclose(m._PH[0], phi, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(m.nn_out, (Wf.T @ phi)[2:], rtol=1e-12, atol=1e-15)
+        kappa = c1 / P["Z_B"]
+        Mr = np.concatenate([[0.0, 0.0, m_hat * r[2]], I * r[3:]])
+        fW = np.outer(phi, gw * Mr)                         # Eq. 17's forcing Φ (Γ_W M̂_x r̄_c)ᵀ
+        fV = P["GAMMA_V"] * nr * np.outer(X, phi)           # Eq. 18's forcing
+        aW, aV = -kappa * nr * gw, -kappa * nr * P["GAMMA_V"]
+        if forcing_prev is None:                            # ETD1 start
+            (EW, cW), (EV, cV) = etd1_coefficients(aW, DT), etd1_coefficients(aV, DT)
+            Wf, V = EW * Wf + cW * fW, EV * V + cV * fV
+        else:
+            (EW, nW, pW), (EV, nV, pV) = etd2_coefficients(aW, DT), etd2_coefficients(aV, DT)
+            Wf = EW * Wf + nW * fW + pW * forcing_prev[0]
+            V = EV * V + nV * fV + pV * forcing_prev[1]
+        forcing_prev = (fW, fV)
+        f = P["GAMMA_C1"] * nr                              # Eq. 19
+        if f_prev is None:
+            E, c = etd1_coefficients(-P["SIGMA_C1"], DT)
+            c1 = E * c1 + c * f
+        else:
+            E, cn, cp = etd2_coefficients(-P["SIGMA_C1"], DT)
+            c1 = E * c1 + cn * f + cp * f_prev
+        f_prev = f
+        np.testing.assert_allclose(m.W, Wf, rtol=1e-12, atol=1e-18)
+        np.testing.assert_allclose(m.V, V, rtol=1e-12, atol=1e-18)
+        assert m.c1 == pytest.approx(c1, rel=1e-13)
+        assert m.w_norm == pytest.approx(np.linalg.norm(Wf), rel=1e-12)
+
+
+@pytest.mark.parametrize("a", [0.0, -1e-9, -0.05, -99.0, -100.0, -101.0, -3000.0, 40.0])
+def test_compiled_etd_coefficients_are_the_filters_ones(a):
+    from autopilot.control.filters import etd1_coefficients, etd2_coefficients
+    from autopilot.control.mrac import etd1_scalar, etd2_scalar
+
+    np.testing.assert_allclose(etd2_scalar(a, DT), etd2_coefficients(a, DT), rtol=1e-15, atol=0)
+    np.testing.assert_allclose(etd1_scalar(a, DT), etd1_coefficients(a, DT), rtol=1e-15, atol=0)
