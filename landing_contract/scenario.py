@@ -8,8 +8,10 @@ its `reset` query and what the recorder stores in the log's metadata.
     [mission]    approach ("vertical" | "normal"), impact_speed [m/s], altitude, gate_height
     [controller] variant, params (table of name = value)
     [link]       esc_delay_ms, esc_jitter_ms (uniform extra delay per command), actuator_loss
-                 (probability a command is lost; the ESC holds the last one); sensor_delay_ms,
-                 sensor_jitter_ms, sensor_loss: the same on the sensor path (sitl/link.py)
+                 (probability a command is lost; the ESC holds the last one),
+                 actuator_duplication (probability a command arrives twice, the copy with its
+                 own jitter); sensor_delay_ms, sensor_jitter_ms, sensor_loss,
+                 sensor_duplication: the same on the sensor path (sitl/link.py)
     [episode]    horizon_s, settle_speed, settle_rate, settle_hold_s, max_flight_s, max_range_m
     [plant]      airframe overrides (table), perturb (bool), effects (table of name = bool),
                  com_offset [x, y, z] (fixes the CoM offset instead of drawing it),
@@ -51,9 +53,11 @@ SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
         "esc_delay_ms": (float, 2.0),
         "esc_jitter_ms": (float, 0.0),
         "actuator_loss": (float, 0.0),
+        "actuator_duplication": (float, 0.0),
         "sensor_delay_ms": (float, 0.0),     # on top of the IMU's own 2 ms (sitl/sensors.py)
         "sensor_jitter_ms": (float, 0.0),
         "sensor_loss": (float, 0.0),
+        "sensor_duplication": (float, 0.0),
     },
     "episode": {
         "horizon_s": (float, 30.0),          # §3.1.1: stabilise within 30 s after impact
@@ -190,7 +194,7 @@ def validate(s: dict, where: str = "scenario") -> None:
     for key in ("esc_delay_ms", "esc_jitter_ms", "sensor_delay_ms", "sensor_jitter_ms"):
         if not 0.0 <= ln[key] <= 100.0:
             raise ScenarioError(f"{where}: 'link.{key}' must be in [0, 100] ms, not {ln[key]}")
-    for key in ("actuator_loss", "sensor_loss"):
+    for key in ("actuator_loss", "sensor_loss", "actuator_duplication", "sensor_duplication"):
         if not 0.0 <= ln[key] < 1.0:
             raise ScenarioError(f"{where}: 'link.{key}' must be a probability in [0, 1),"
                                 f" not {ln[key]}")

@@ -108,9 +108,9 @@ class Vehicle:
         ln = scenario["link"]
         seed = int(scenario["seed"])
         self.delay = DelayLine(ln["esc_delay_ms"] * 1e-3, ln["esc_jitter_ms"] * 1e-3,
-                               ln["actuator_loss"], seed)
+                               ln["actuator_loss"], seed, duplication=ln["actuator_duplication"])
         self.sensors = SensorPath(ln["sensor_delay_ms"] * 1e-3, ln["sensor_jitter_ms"] * 1e-3,
-                                  ln["sensor_loss"], seed)
+                                  ln["sensor_loss"], seed, ln["sensor_duplication"])
         self._delay_us = round(ln["esc_delay_ms"] * 1e3)
         # lockstep: sample t_us -> (frame, its delivery [us]), awaiting an answer
         self._outstanding: dict[int, tuple[bytes, int]] = {}
@@ -177,7 +177,8 @@ class Vehicle:
 
     def link_counts(self) -> dict:
         """What the wire did to this episode's datagrams."""
-        return {"actuator_lost": self.delay.lost, **self.sensors.counts()}
+        return {"actuator_lost": self.delay.lost, "actuator_duplicated": self.delay.duplicated,
+                **self.sensors.counts()}
 
     def _await_answers(self, now_us: int) -> None:
         """Lockstep: before stepping past now, hold every answer that is due by now.
@@ -254,8 +255,10 @@ class Vehicle:
             sample = self.model.sense()
             now_us = sample.t_us
             frame = self.link.pack(hil.sensor_messages(sample))
-            for t_us, fr in self.sensors.deliver(now_us, frame, now_us * 1e-6):
+            for t_us, fr, repeated in self.sensors.deliver(now_us, frame, now_us * 1e-6):
                 self.link.send_raw(fr, self.autopilot)
+                if repeated:                    # answered or awaited already: nothing to track
+                    continue
                 if self.lockstep:
                     self._outstanding[t_us] = (fr, now_us)
                 if t_us != now_us:

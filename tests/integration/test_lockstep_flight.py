@@ -90,12 +90,14 @@ def end_event(path: Path) -> dict:
 
 
 def test_a_jittery_lossy_link_flies_and_stays_deterministic(two_flights, tmp_path):
-    """[link] on both paths (latency experiments): actuator commands 2-6 ms late and a fifth of
-    them lost; sensor samples 3-5 ms late (overtaken ones dropped) and a tenth lost. The flight
-    still lands, differs from the clean one, two runs of it are bit-identical, and the end event
-    counts what the wire did."""
+    """[link] on both paths (latency experiments): actuator commands 2-6 ms late, a fifth of
+    them lost and a tenth duplicated; sensor samples 3-5 ms late (overtaken ones dropped), a
+    tenth lost and a tenth duplicated (the autopilot answers a repeated sample from its cache).
+    The flight still lands, differs from the clean one, two runs of it are bit-identical, and
+    the end event counts what the wire did."""
     sc = scenario(link={"esc_jitter_ms": 4.0, "actuator_loss": 0.2, "sensor_delay_ms": 3.0,
-                        "sensor_jitter_ms": 2.0, "sensor_loss": 0.1})
+                        "sensor_jitter_ms": 2.0, "sensor_loss": 0.1,
+                        "actuator_duplication": 0.1, "sensor_duplication": 0.1})
     runs = [Flight(sc, log_dir=tmp_path, log_name=f"jit{i}.mcap", verbose=False).run() for i in (1, 2)]
     assert runs[0].outcome.success, runs[0].outcome
     a, b = payloads(runs[0].log), payloads(runs[1].log)
@@ -105,11 +107,13 @@ def test_a_jittery_lossy_link_flies_and_stays_deterministic(two_flights, tmp_pat
     n = link["sensor_delivered"] + link["sensor_lost"] + link["sensor_overtaken"]
     assert link["sensor_lost"] == pytest.approx(0.1 * n, rel=0.1)
     assert link["sensor_overtaken"] > 0 and link["actuator_lost"] > 0
-    # the autopilot answered every delivered sample, and nothing else
+    assert link["actuator_duplicated"] > 0 and link["sensor_repeated"] > 0
+    # the autopilot flew every delivered sample once, repeated ones not again, nothing else
     assert len(a["autopilot/control"]) == link["sensor_delivered"]
     assert end_event(two_flights[0].log)["link"] == {
-        "actuator_lost": 0, "sensor_delivered": len(payloads(two_flights[0].log)["vehicle/truth"]),
-        "sensor_lost": 0, "sensor_overtaken": 0}
+        "actuator_lost": 0, "actuator_duplicated": 0,
+        "sensor_delivered": len(payloads(two_flights[0].log)["vehicle/truth"]),
+        "sensor_lost": 0, "sensor_overtaken": 0, "sensor_duplicated": 0, "sensor_repeated": 0}
 
 
 def test_log_has_channels_schemas_and_metadata(two_flights):

@@ -115,7 +115,7 @@ def test_delay_line_jitter_and_loss_are_seeded_per_sample_and_in_range():
         line = DelayLine(tau, jit, loss, seed)
         for t in order:
             line.push(t, t)
-        return line, {v: due for due, _, v in line._due}
+        return line, {v: due for due, _, v, _c in line._due}
 
     line, a = dues(ts)
     _, b = dues(list(reversed(ts)))
@@ -129,7 +129,7 @@ def test_delay_line_jitter_and_loss_are_seeded_per_sample_and_in_range():
     assert set(c) != set(a)                                 # another seed, other losses
     # a reordered pair: a later command that comes due first is superseded by the older one
     line = DelayLine(0.002, 0.0)
-    line._due = [(0.0040, 2, "newer"), (0.0045, 1, "older")]
+    line._due = [(0.0040, 2, "newer", False), (0.0045, 1, "older", False)]
     assert line.pop_due(0.005) == "older"
 
 
@@ -143,8 +143,8 @@ def test_sensor_path_delivers_late_in_order_and_drops_what_was_overtaken():
     def fly(path):
         got = []                                   # (t_us, delivered at [us])
         for t_us, fr in frames.items():
-            for tu, f in path.deliver(t_us, fr, t_us * 1e-6):
-                assert f == frames[tu]
+            for tu, f, repeated in path.deliver(t_us, fr, t_us * 1e-6):
+                assert f == frames[tu] and not repeated
                 got.append((tu, t_us))
         return got
 
@@ -165,14 +165,67 @@ def test_sensor_path_delivers_late_in_order_and_drops_what_was_overtaken():
         line = DelayLine(0.002, 0.0, 0.1, seed=7, salt=salt)
         for t in frames:
             line.push(t * 1e-6, t)
-        kept.append({v for _d, _n, v in line._due})
+        kept.append({v for _d, _n, v, _c in line._due})
     assert kept[0] != kept[1]
+
+
+def test_delay_line_duplicates_at_the_rate_each_copy_with_its_own_jitter():
+    """Duplication: the fraction of commands queued twice matches the rate; both copies carry
+    the value, each due within [τ_d, τ_d + jitter]; the draws depend only on (seed, sample time)
+    and not on the loss or jitter draws; a rate of 0 draws nothing (the line is as before)."""
+    n, tau, jit, dup = 20000, 0.002, 0.003, 0.1
+    ts = [k * 1e-3 for k in range(n)]
+
+    def queued(order, **kw):
+        line = DelayLine(tau, jit, 0.1, 7, duplication=dup, **kw)
+        for t in order:
+            line.push(t, t)
+        return line, sorted((v, due, c) for due, _, v, c in line._due)
+
+    line, a = queued(ts)
+    assert queued(list(reversed(ts)))[1] == a                  # arrival order does not matter
+    copies = [(v, due) for v, due, c in a if c]
+    assert len(copies) == line.duplicated
+    assert abs(line.duplicated / (n - line.lost) - dup) < 0.01
+    originals = {v: due for v, due, c in a if not c}
+    assert {v for v, _ in copies} <= set(originals)             # a copy of a queued command
+    late = np.array([due - v - tau for v, due in copies])
+    assert late.min() >= 0.0 and late.max() <= jit
+    assert np.mean([originals[v] != due for v, due in copies]) > 0.95   # its own jitter draw
+    # duplication does not move the loss and jitter draws: the originals are those of a plain line
+    plain = DelayLine(tau, jit, 0.1, 7)
+    for t in ts:
+        plain.push(t, t)
+    assert [(due, v) for due, _, v, _c in plain._due] == sorted((due, v) for v, due in originals.items())
+    assert plain.duplicated == 0 and len(plain) == n - plain.lost
+
+
+def test_sensor_path_repeats_a_duplicated_sample_and_keeps_the_stream_increasing():
+    """With duplication the path delivers a sample's later copy again, marked repeated; the
+    stamps of first deliveries still only increase; every queued copy is accounted for."""
+    n = 20000
+    for delay, jitter in ((0.0, 0.0), (0.003, 0.002)):
+        p = SensorPath(delay, jitter, 0.05, seed=3, duplication=0.1)
+        firsts, repeats = [], []
+        for k in range(n):
+            for tu, _f, repeated in p.deliver(1000 * k, b"x", k * 1e-3):
+                (repeats if repeated else firsts).append(tu)
+        assert all(a < b for a, b in zip(firsts, firsts[1:]))
+        assert set(repeats) <= set(firsts) and p.repeated == len(repeats) > 0.05 * n
+        assert p.delivered == len(firsts)
+        assert (p.delivered + p.repeated + p.overtaken + len(p.line)
+                == n - p.lost + p.line.duplicated)
+        c = p.counts()
+        assert c["sensor_duplicated"] == p.line.duplicated and c["sensor_repeated"] == p.repeated
+        if jitter == 0.0:                                       # the copy right behind its sample
+            assert p.repeated == p.line.duplicated
 
 
 def test_link_keys_are_validated():
     from landing_contract.scenario import ScenarioError, defaults, merge, validate
     for bad in ({"actuator_loss": 1.0}, {"esc_jitter_ms": -1.0}, {"sensor_loss": -0.1},
-                {"sensor_delay_ms": 101.0}, {"sensor_jitter_ms": -2.0}):
+                {"sensor_delay_ms": 101.0}, {"sensor_jitter_ms": -2.0},
+                {"actuator_duplication": 1.0}, {"sensor_duplication": -0.5}):
         with pytest.raises(ScenarioError, match="link"):
             validate(merge(defaults(), {"link": bad}))
 
