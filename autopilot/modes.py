@@ -42,12 +42,6 @@ ACCEPT_RADIUS = 0.15        # [m]
 SETTLE_SPEED = 0.25         # [m/s] a waypoint counts as reached below this speed
 
 
-def _norm(x: np.ndarray) -> float:
-    """‖x‖ of a real vector: np.linalg.norm's own arithmetic (sqrt of x·x), same bits, without
-    its dispatch (three of them per cycle on a leg)."""
-    return math.sqrt(float(x.dot(x)))
-
-
 def _approach(direction: np.ndarray, speed: float, p: np.ndarray) -> dict:
     """The final approach's state: its unit line and speed, the ramp's speed and acceleration,
     the reference point on the line, the speed trim."""
@@ -185,25 +179,38 @@ class Modes:
         r = self.ref
         leg = self._leg
         if leg is None or leg[0] is not target:            # a new leg starts from the reference
-            leg = self._leg = [target, r.p.copy(), 0.0]
-        _, q, u = leg                                      # the trapezoid's point and speed
-        delta = target - q
-        dist = _norm(delta)
+            leg = self._leg = [target, r.p.tolist(), 0.0]
+        # per axis in floats: the same operations numpy did on the 3-vectors (same bits,
+        # without its per-call cost)
+        _, (q0, q1, q2), u = leg                           # the trapezoid's point and speed
+        t0, t1, t2 = target.tolist()
+        d0, d1, d2 = t0 - q0, t1 - q1, t2 - q2
+        dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         u = min(speed, u + GOTO_ACCEL * dt, math.sqrt(2.0 * GOTO_ACCEL * dist))
         if dist > u * dt and dist > 1e-9:
-            q = q + delta * (u * dt / dist)
+            k = u * dt / dist
+            q0, q1, q2 = q0 + d0 * k, q1 + d1 * k, q2 + d2 * k
         else:
-            q, u = target, 0.0
-        leg[1], leg[2] = q, u
-        w = GOTO_OMEGA
-        acc = w * w * (q - r.p) - 2.0 * w * r.v
-        r.v = r.v + acc * dt
-        r.p = r.p + r.v * dt
-        r.a = acc
-        if u == 0.0 and _norm(target - r.p) < 1e-3 and _norm(r.v) < 1e-2:
+            q0, q1, q2, u = t0, t1, t2, 0.0
+        leg[1], leg[2] = (q0, q1, q2), u
+        ww, w2 = GOTO_OMEGA * GOTO_OMEGA, 2.0 * GOTO_OMEGA
+        (p0, p1, p2), (v0, v1, v2) = r.p.tolist(), r.v.tolist()
+        a0, a1, a2 = ww * (q0 - p0) - w2 * v0, ww * (q1 - p1) - w2 * v1, ww * (q2 - p2) - w2 * v2
+        v0, v1, v2 = v0 + a0 * dt, v1 + a1 * dt, v2 + a2 * dt
+        p0, p1, p2 = p0 + v0 * dt, p1 + v1 * dt, p2 + v2 * dt
+        e0, e1, e2 = t0 - p0, t1 - p1, t2 - p2
+        if (u == 0.0 and math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) < 1e-3
+                and math.sqrt(v0 * v0 + v1 * v1 + v2 * v2) < 1e-2):
             r.p, r.v, r.a = target.copy(), np.zeros(3), np.zeros(3)
-        return (_norm(target - p) < ACCEPT_RADIUS and _norm(v) < SETTLE_SPEED
-                and not r.v.any())
+            still = True
+        else:
+            r.p, r.v, r.a = np.array((p0, p1, p2)), np.array((v0, v1, v2)), np.array((a0, a1, a2))
+            still = v0 == 0.0 and v1 == 0.0 and v2 == 0.0
+        x0, x1, x2 = p.tolist()
+        x0, x1, x2 = t0 - x0, t1 - x1, t2 - x2
+        s0, s1, s2 = v.tolist()
+        return (math.sqrt(x0 * x0 + x1 * x1 + x2 * x2) < ACCEPT_RADIUS
+                and math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < SETTLE_SPEED and still)
 
     # -- one cycle ----------------------------------------------------------------------------
     def update(self, t: float, p: np.ndarray, v: np.ndarray, switches: int) -> Reference:
@@ -246,9 +253,12 @@ class Modes:
             acc = a["a"] + max(-jd, min(jd, a_goal - a["a"]))
             a["v"] = min(a["speed"], a["v"] + acc * dt)
             a["a"] = acc if a["v"] < a["speed"] else 0.0
-            lead = float((a["p"] - p) @ a["dir"])
+            (n0, n1, n2), (r0, r1, r2) = a["dir"].tolist(), a["p"].tolist()
+            x0, x1, x2 = p.tolist()
+            lead = (r0 - x0) * n0 + (r1 - x1) * n1 + (r2 - x2) * n2
             leash = APPROACH_LEAD_M + APPROACH_LEAD_S * a["speed"]
-            v_along = float(v @ a["dir"])                   # the vehicle's speed along the line
+            x0, x1, x2 = v.tolist()
+            v_along = x0 * n0 + x1 * n1 + x2 * n2           # the vehicle's speed along the line
             err = a["speed"] - v_along
             if a["v"] >= a["speed"] and (lead < 0.5 * leash or err < 0.0):
                 # speed trim: an integral on the measured speed along the line, so the impact
@@ -257,7 +267,8 @@ class Modes:
                 # Anti-windup: it does not grow while the vehicle is more than half a leash
                 # behind (at the limit of what it can do, not lagging); it may always shrink
                 # (a vehicle catching up on its ramp lag is faster than the reference)
-                a["trim"] = float(np.clip(a["trim"] + APPROACH_TRIM_GAIN * err * dt, -0.5 * a["speed"], 0.5 * a["speed"]))
+                a["trim"] = min(max(a["trim"] + APPROACH_TRIM_GAIN * err * dt, -0.5 * a["speed"]),
+                                0.5 * a["speed"])
             v_cmd = a["v"] + a["trim"]
             leashed = lead >= leash
             if leashed:
@@ -265,9 +276,11 @@ class Modes:
                 # line, and says so in its velocity (a controller's reference shaper that
                 # integrates v_ref would otherwise run away from the held position)
                 v_cmd = min(v_cmd, max(0.0, v_along))
-            a["p"] = a["p"] + a["dir"] * v_cmd * dt
-            self.ref.p, self.ref.v = a["p"].copy(), a["dir"] * v_cmd
-            self.ref.a = a["dir"] * a["a"] if not leashed else np.zeros(3)
+            r0, r1, r2 = r0 + n0 * v_cmd * dt, r1 + n1 * v_cmd * dt, r2 + n2 * v_cmd * dt
+            a["p"] = np.array((r0, r1, r2))
+            self.ref.p, self.ref.v = np.array((r0, r1, r2)), np.array((n0 * v_cmd, n1 * v_cmd, n2 * v_cmd))
+            acc = a["a"]
+            self.ref.a = np.array((n0 * acc, n1 * acc, n2 * acc)) if not leashed else np.zeros(3)
             self.ref.landing = True
             if switches:
                 self._phase = "touchdown"

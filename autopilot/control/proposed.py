@@ -294,8 +294,8 @@ class ZmpMracCascade:
         if pe.locked:                                       # (a locked estimator reads no input)
             speed = 0.0
         else:
-            v_f = np.array(vel)
-            speed = math.sqrt(float(v_f @ v_f))
+            v0, v1, v2 = vel
+            speed = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)     # (np.dot's sum for 3, same bits)
         pe.update(est.t, x.dt, self._u1_prev, self._tau_prev, f_imu, g_imu, R_f,
                   (not contact) and n_legs == 0, ref.landing, self._sat_prev, speed)
         m = pe.mass
