@@ -57,6 +57,8 @@ import numpy as np
 
 from landing_contract.airframe import Airframe
 
+from .jit import F8, VEC, helper, kernel, types
+
 __all__ = ["ParameterEstimator", "StateFilter", "learning_fade"]
 
 
@@ -346,9 +348,12 @@ class StateFilter:
         r = p["SF_SIG_Q"] ** 2
         pm = 0.5 * (q + math.sqrt(q * q + 4.0 * q * r))          # scalar random walk + noise
         self._k_att = pm / (pm + r)
+        self._prm = np.array([*self._K, self._k_att, self.g])     # `_complementary_step`'s
 
     def reset(self) -> None:
         self._live = False
+        self._st = np.zeros(10)                 # p̂, v̂, q̂ of `_complementary_step`
+        self._o = np.zeros(19)
         self._out = ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0],
                      [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0])
 
@@ -384,57 +389,78 @@ class StateFilter:
             self.dt = float(dt)
             self._key = None
             self.configure()
-        mw, mx, my, mz = q_meas
         if not self._live:
             self._live = True
-            self._p = p_meas[:]
-            self._v = v_meas[:]
-            self._q = [mw, mx, my, mz]
-        dt = self.dt
+            st = self._st
+            st[0:3], st[3:6], st[6:10] = p_meas, v_meas, q_meas
         gx, gy, gz = gyro
-        # Attitude: propagate with the gyro, then correct towards the estimate.
-        w, x, y, z = self._q
-        h = 0.5 * dt
-        ax, ay, az = gx * h, gy * h, gz * h
-        w, x, y, z = (w - x * ax - y * ay - z * az, x + w * ax + y * az - z * ay,
-                      y + w * ay + z * ax - x * az, z + w * az + x * ay - y * ax)
-        # e = 2 vec(q̂* ⊗ q_meas), the body-frame rotation from q̂ to the estimate
-        ew = w * mw + x * mx + y * my + z * mz
-        ex = w * mx - x * mw - y * mz + z * my
-        ey = w * my + x * mz - y * mw - z * mx
-        ez = w * mz - x * my + y * mx - z * mw
-        k = self._k_att if ew >= 0.0 else -self._k_att       # shortest way round
-        ax, ay, az = k * ex, k * ey, k * ez                   # ½ (2 k vec) = k vec
-        w, x, y, z = (w - x * ax - y * ay - z * az, x + w * ax + y * az - z * ay,
-                      y + w * ay + z * ax - x * az, z + w * az + x * ay - y * ax)
-        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-        w, x, y, z = w * n, x * n, y * n, z * n
-        self._q = [w, x, y, z]                              # a new list each cycle
-        R = _quat_R(w, x, y, z)
-        # Translation: accelerometer-driven predictor, corrected by the estimate.
-        fx, fy, fz = specific_force
-        acc = (R[0][0] * fx + R[0][1] * fy + R[0][2] * fz,
-               R[1][0] * fx + R[1][1] * fy + R[1][2] * fz,
-               R[2][0] * fx + R[2][1] * fy + R[2][2] * fz - self.g)
-        k00, k01, k10, k11 = self._K
-        pp, vv = self._p, self._v
-        half = 0.5 * dt * dt
-        for i in range(3):
-            a = acc[i]
-            v = vv[i]
-            p_ = pp[i] + dt * v + half * a
-            v_ = v + dt * a
-            ip = p_meas[i] - p_
-            iv = v_meas[i] - v_
-            pp[i] = p_ + k00 * ip + k01 * iv
-            vv[i] = v_ + k10 * ip + k11 * iv
-        p, v, omega = pp[:], vv[:], [gx, gy, gz]
-        self._out = (p, v, self._q, R, omega)
-        return p, v, R, omega
+        o = self._o
+        _complementary_step(*p_meas, *v_meas, *q_meas, gx, gy, gz, *specific_force, self.dt,
+                            self._st, self._prm, o)
+        o = o.tolist()
+        p, v, q = o[0:3], o[3:6], o[6:10]
+        R = [o[10:13], o[13:16], o[16:19]]
+        omega = [gx, gy, gz]
+        self._out = (p, v, q, R, omega)
+        return p[:], v[:], R, omega
+
+
+@helper
+def _quat_r9(w: float, x: float, y: float, z: float):
+    """The rotation matrix (body -> world) of a unit quaternion (w, x, y, z), row by row."""
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
+@kernel(types.void(*([F8] * 17), VEC, VEC, VEC))
+def _complementary_step(pm0, pm1, pm2, vm0, vm1, vm2, mw, mx, my, mz, gx, gy, gz, fx, fy, fz, dt,
+                        st, prm, out):
+    """One cycle of `StateFilter` (see its docstring): st = (p̂, v̂, q̂) in and out, prm = (K00,
+    K01, K10, K11, k_att, g), out = (p̂, v̂, q̂, R row by row)."""
+    # Attitude: propagate with the gyro, then correct towards the estimate.
+    w, x, y, z = st[6], st[7], st[8], st[9]
+    h = 0.5 * dt
+    ax, ay, az = gx * h, gy * h, gz * h
+    w, x, y, z = (w - x * ax - y * ay - z * az, x + w * ax + y * az - z * ay,
+                  y + w * ay + z * ax - x * az, z + w * az + x * ay - y * ax)
+    # e = 2 vec(q̂* ⊗ q_meas), the body-frame rotation from q̂ to the estimate
+    ew = w * mw + x * mx + y * my + z * mz
+    ex = w * mx - x * mw - y * mz + z * my
+    ey = w * my + x * mz - y * mw - z * mx
+    ez = w * mz - x * my + y * mx - z * mw
+    k = prm[4] if ew >= 0.0 else -prm[4]                  # shortest way round
+    ax, ay, az = k * ex, k * ey, k * ez                   # ½ (2 k vec) = k vec
+    w, x, y, z = (w - x * ax - y * ay - z * az, x + w * ax + y * az - z * ay,
+                  y + w * ay + z * ax - x * az, z + w * az + x * ay - y * ax)
+    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w * n, x * n, y * n, z * n
+    st[6], st[7], st[8], st[9] = w, x, y, z
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _quat_r9(w, x, y, z)
+    # Translation: accelerometer-driven predictor, corrected by the estimate.
+    acc0 = r00 * fx + r01 * fy + r02 * fz
+    acc1 = r10 * fx + r11 * fy + r12 * fz
+    acc2 = r20 * fx + r21 * fy + r22 * fz - prm[5]
+    k00, k01, k10, k11 = prm[0], prm[1], prm[2], prm[3]
+    half = 0.5 * dt * dt
+    for i in range(3):
+        a = acc0 if i == 0 else (acc1 if i == 1 else acc2)
+        pm = pm0 if i == 0 else (pm1 if i == 1 else pm2)
+        vm = vm0 if i == 0 else (vm1 if i == 1 else vm2)
+        v = st[3 + i]
+        p_ = st[i] + dt * v + half * a
+        v_ = v + dt * a
+        ip = pm - p_
+        iv = vm - v_
+        st[i] = p_ + k00 * ip + k01 * iv
+        st[3 + i] = v_ + k10 * ip + k11 * iv
+    for i in range(10):
+        out[i] = st[i]
+    out[10], out[11], out[12], out[13], out[14] = r00, r01, r02, r10, r11
+    out[15], out[16], out[17], out[18] = r12, r20, r21, r22
 
 
 def _quat_R(w: float, x: float, y: float, z: float) -> list:
     """Rotation matrix (body -> world) of a unit quaternion (w, x, y, z), as nested lists."""
-    return [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
+    r = _quat_r9(w, x, y, z)
+    return [list(r[0:3]), list(r[3:6]), list(r[6:9])]
