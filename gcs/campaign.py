@@ -33,10 +33,11 @@ CREATE TABLE IF NOT EXISTS flights (
     scenario TEXT NOT NULL,        -- the full scenario flown (JSON)
     success INTEGER, reason TEXT, t_impact REAL, t_stab REAL, drift REAL, J REAL,
     log TEXT, wall_s REAL, sim_s REAL, error TEXT, finished_at TEXT,
-    v_impact REAL                  -- measured impact speed [m/s]
+    v_impact REAL,                 -- measured impact speed [m/s]
+    retried TEXT                   -- why the first attempt failed, if it was flown twice
 )"""
 COLUMNS = ("key", "scenario", "success", "reason", "t_impact", "t_stab", "drift", "J", "log",
-           "wall_s", "sim_s", "error", "finished_at", "v_impact")
+           "wall_s", "sim_s", "error", "finished_at", "v_impact", "retried")
 
 
 def axes_of(scenario: dict, where: str) -> dict[str, list]:
@@ -83,20 +84,36 @@ def expand(scenario: dict, where: str = "campaign") -> list[tuple[dict, dict]]:
     return flights
 
 
+#: a flight whose stack failed is flown once more before it counts as not flown: a lockstep
+#: flight is deterministic, so a second attempt gives the flight's own outcome if the first was
+#: lost to the machine (seen: both processes of a stack silent for 1.5 s, each reporting the
+#: other gone, while a test suite loaded the two cores beside a campaign), and fails the same
+#: way if the failure is the flight's
+ATTEMPTS = 2
+
+
 def _fly(point: dict, scenario: dict, log_dir: str, instances) -> dict:
     from gcs.flight import Flight, FlightError
 
     inst = instances.get()
+    first_error = None
     try:
         name = "-".join(f"{k.split('.')[-1]}{v}" for k, v in point.items()) + ".mcap"
-        r = Flight(scenario, instance=inst, log_dir=log_dir, log_name=name, verbose=False).run()
-        o = r.outcome
-        v = None if o.v_impact is None else float(np.linalg.norm(o.v_impact))
-        return {"success": int(o.success), "reason": o.reason, "t_impact": o.t_impact, "t_stab": o.t_stab,
-                "drift": o.drift, "J": r.J, "log": str(r.log), "wall_s": r.wall_s, "sim_s": r.sim_s,
-                "error": None, "v_impact": v}
-    except (FlightError, RuntimeError, OSError) as e:
-        return {"success": 0, "reason": "error", "J": None, "error": str(e)}
+        for attempt in range(ATTEMPTS):
+            try:
+                r = Flight(scenario, instance=inst, log_dir=log_dir, log_name=name, verbose=False).run()
+            except (FlightError, RuntimeError, OSError) as e:
+                if attempt + 1 < ATTEMPTS:
+                    first_error = str(e)
+                    continue
+                return {"success": 0, "reason": "error", "J": None, "error": str(e),
+                        "retried": first_error}
+            o = r.outcome
+            v = None if o.v_impact is None else float(np.linalg.norm(o.v_impact))
+            return {"success": int(o.success), "reason": o.reason, "t_impact": o.t_impact,
+                    "t_stab": o.t_stab, "drift": o.drift, "J": r.J, "log": str(r.log),
+                    "wall_s": r.wall_s, "sim_s": r.sim_s, "error": None, "v_impact": v,
+                    "retried": first_error}
     finally:
         instances.put(inst)
 
@@ -117,8 +134,9 @@ class Campaign:
         con = sqlite3.connect(self.db_path)
         con.execute(SCHEMA)
         have = {row[1] for row in con.execute("PRAGMA table_info(flights)")}
-        if "v_impact" not in have:                  # a database from before the column
-            con.execute("ALTER TABLE flights ADD COLUMN v_impact REAL")
+        for col, kind in (("v_impact", "REAL"), ("retried", "TEXT")):
+            if col not in have:                     # a database from before the column
+                con.execute(f"ALTER TABLE flights ADD COLUMN {col} {kind}")
         return con
 
     def pending(self, con) -> list[tuple[dict, dict]]:
@@ -150,11 +168,14 @@ class Campaign:
                                 f" VALUES ({', '.join('?' * len(COLUMNS))})", (
                         json.dumps(p, sort_keys=True), json.dumps(s), r["success"], r["reason"], r.get("t_impact"),
                         r.get("t_stab"), r.get("drift"), r["J"], r.get("log"), r.get("wall_s"), r.get("sim_s"),
-                        r["error"], time.strftime("%Y-%m-%dT%H:%M:%S"), r.get("v_impact")))
+                        r["error"], time.strftime("%Y-%m-%dT%H:%M:%S"), r.get("v_impact"),
+                        r.get("retried")))
                     con.commit()
                     j = "-" if r["J"] is None else f"{r['J']:.0f}"
                     progress(f"  [{n}/{len(todo)}] {json.dumps(p)}: {r['reason']} J={j}"
-                             + (f" ({r['error']})" if r["error"] else "") + f"  {time.monotonic() - t0:.0f} s")
+                             + (f" ({r['error']})" if r["error"] else "")
+                             + (f" (flown twice; the first attempt: {r['retried']})" if r.get("retried") else "")
+                             + f"  {time.monotonic() - t0:.0f} s")
         finally:
             manager.shutdown()
             for n in claimed:
@@ -203,4 +224,10 @@ def report(con: sqlite3.Connection, col_axis="controller.variant") -> str:
                      " above, not in the totals); `gcs campaign` with the same file flies them"
                      " again:")
         lines += [f"  {json.dumps(p, sort_keys=True)}" for p in errors]
+    if "retried" in have:
+        twice = con.execute("SELECT COUNT(*) FROM flights WHERE error IS NULL AND retried IS NOT NULL"
+                            ).fetchone()[0]
+        if twice:
+            lines.append(f"\n{twice} flight(s) flown twice: the first attempt's stack failed"
+                         " (the column 'retried' says why)")
     return "\n".join(lines)

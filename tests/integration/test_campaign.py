@@ -39,3 +39,48 @@ def test_campaign_flies_in_parallel_and_resumes(tmp_path):
     again = Campaign(f, log_dir=tmp_path)
     assert again.pending(again.connect()) == []          # resumable: nothing left to fly
     assert sqlite3.connect(c.db_path).execute("SELECT COUNT(*) FROM flights").fetchone()[0] == 2
+
+
+def test_a_flight_whose_stack_fails_is_flown_again(tmp_path):
+    """The vehicle of the first attempt is stopped (SIGSTOP) for longer than the peer timeout:
+    the autopilot gives up, the stack fails; the campaign flies the point a second time on a
+    fresh stack and records the outcome, with why the first attempt failed."""
+    import json
+    import os
+    import signal
+    import threading
+    import time
+    from pathlib import Path
+
+    run_dir = Path(os.environ["SITL_RUN_DIR"])
+    run_dir.mkdir(parents=True, exist_ok=True)
+    before = set(run_dir.glob("stack-*.json"))
+    f = tmp_path / "retry.toml"
+    f.write_text('name = "retry"\n[campaign]\n"world.incline_deg" = [9.0]\nworkers = 1\n')
+    c = Campaign(f, log_dir=tmp_path)
+    lines: list[str] = []
+    t = threading.Thread(target=lambda: c.run(progress=lines.append), daemon=True)
+    t.start()
+    end = time.monotonic() + 60
+    new = set()
+    while not new and time.monotonic() < end:
+        time.sleep(0.1)
+        new = set(run_dir.glob("stack-*.json")) - before
+    assert new, "the campaign's stack did not start"
+    pids = json.loads(next(iter(new)).read_text())
+    logs = tmp_path / "campaigns" / "retry"
+    while not list(logs.glob("*.mcap")) and time.monotonic() < end:
+        time.sleep(0.1)                                   # the recorder is up: the flight is next
+    time.sleep(5.0)                                       # flying
+    os.kill(pids["vehicle"], signal.SIGSTOP)
+    time.sleep(3.0)
+    os.kill(pids["vehicle"], signal.SIGCONT)
+    t.join(timeout=240)
+    assert not t.is_alive()
+    con = sqlite3.connect(c.db_path)
+    (success, reason, error, retried), = con.execute(
+        "SELECT success, reason, error, retried FROM flights").fetchall()
+    assert error is None and success == 1 and reason == "settled", (error, retried, lines)
+    assert retried and "silent" in retried, retried
+    assert "flown twice" in lines[-1] and "flown twice" in report(con)
+    assert len(list(logs.glob("*.mcap"))) == 2            # both attempts' logs kept
