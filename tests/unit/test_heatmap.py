@@ -20,7 +20,7 @@ def db(rows):
         con.execute(f"INSERT INTO flights ({', '.join(COLUMNS)}) VALUES "
                     f"({', '.join('?' * len(COLUMNS))})",
                     (json.dumps(key), "{}", ok, "settled" if ok else "tilt", None, None, None, J,
-                     None, None, None, None, None, None))
+                     *[None] * (len(COLUMNS) - 8)))
     con.commit()
     return con
 
@@ -88,7 +88,10 @@ def test_report_names_the_flights_that_ended_in_an_error():
     key = {"controller.variant": "baseline", "world.incline_deg": 22.5}
     con.execute(f"INSERT INTO flights ({', '.join(COLUMNS)}) VALUES ({', '.join('?' * len(COLUMNS))})",
                 (json.dumps(key, sort_keys=True), "{}", 0, "error", None, None, None, None, None, None,
-                 None, "autopilot: the vehicle went silent", None, None))
+                 None, "autopilot: the vehicle went silent", None, None, "vehicle: killed"))
     out = report(con)
     assert "baseline: 1/1 landed" in out
     assert "1 flight(s) not flown to an outcome" in out and json.dumps(key, sort_keys=True) in out
+    assert "flown twice" not in out                  # a failed retry is a flight not flown
+    con.execute("UPDATE flights SET retried = 'vehicle: killed' WHERE J = 21.0")
+    assert "1 flight(s) flown twice" in report(con)
