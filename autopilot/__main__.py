@@ -67,4 +67,10 @@ def _write_record(path: str, pilot: Autopilot) -> None:
 
 if __name__ == "__main__":
     from landing_contract import profiling
-    sys.exit(profiling.run_process("autopilot", main))
+    code = profiling.run_process("autopilot", main)
+    # Everything is closed and written by now (bus, sockets, the record). The interpreter's own
+    # teardown, with numba's compiled kernels loaded, takes ~0.2 s more: skipped, so that a
+    # survivor of a dead peer is gone within the time the ground station waits for it.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

@@ -182,8 +182,8 @@ class Flight:
 
     def _configure_controller(self) -> None:
         c = self.scenario["controller"]
-        from autopilot.control import load_variants
-        variants = sorted(load_variants())
+        from autopilot.control import variant_names
+        variants = variant_names()
         if c["variant"] not in variants:
             raise FlightError(f"unknown controller {c['variant']!r}; choose one of {', '.join(variants)}")
         self.gs.set_param("CTRL_VARIANT", variants.index(c["variant"]))

@@ -230,3 +230,18 @@ def test_setting_a_parameter_to_its_float32_image_keeps_it():
     assert table.set("F_IDLE_LAND", other, armed=False) == (True, "")
     assert ctl.params["F_IDLE_LAND"] == other
     assert table.set("NO_SUCH", 1.0, armed=False)[0] is False
+
+
+def test_variant_names_without_importing_are_the_registry(tmp_path):
+    """What a ground station reads (the `@register` names, no import, no numba in its process)
+    is the autopilot's own registry, in the order CTRL_VARIANT numbers it."""
+    import subprocess
+    import sys
+
+    from autopilot.control import variant_names
+
+    assert variant_names() == sorted(REGISTRY) == ["baseline", "no_nn", "no_rules", "proposed"]
+    out = subprocess.run([sys.executable, "-c", "import sys; from autopilot.control import "
+                          "variant_names; variant_names(); print('numba' in sys.modules)"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == "False", out.stderr
