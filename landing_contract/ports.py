@@ -6,7 +6,7 @@ by the instance number N, so stacks 0, 1, 2, ... run side by side (as PX4's mult
 | HIL link (vehicle <-> autopilot, MAVLink 2/UDP) | 4560 + N | vehicle |
 | GCS link, autopilot end | 18570 + N | autopilot |
 | GCS link, ground-station end (QGC/MAVProxy listen here) | 14550 + N | ground station |
-| offboard API end (MAVSDK's default) | 14540 + N | API client |
+| offboard API end (MAVSDK's default) | 14540 + N, N < 10; 14700 + N beyond | API client |
 | telemetry bus (zenoh, TCP on loopback): vehicle / autopilot / recorder | 7447 / 7547 / 7647 + N | each process |
 """
 from __future__ import annotations
@@ -49,7 +49,9 @@ class Ports:
 
     @property
     def offboard(self) -> int:
-        return 14540 + self.instance
+        # PX4's 14540 + N overlaps the ground stations' 14550 + N from N = 10 on: instance 70's
+        # autopilot would stream to instance 60's ground station
+        return 14540 + self.instance if self.instance < 10 else 14700 + self.instance
 
     @property
     def bus_vehicle(self) -> int:
@@ -65,6 +67,12 @@ class Ports:
 
     def bus_endpoint(self, port: int) -> str:
         return f"tcp/{HOST}:{port}"
+
+    def all(self) -> dict[str, int]:
+        """Every port of the instance, by link."""
+        return {"hil": self.hil, "autopilot_gcs": self.autopilot_gcs, "gcs": self.gcs,
+                "offboard": self.offboard, "bus_vehicle": self.bus_vehicle,
+                "bus_autopilot": self.bus_autopilot, "bus_recorder": self.bus_recorder}
 
     def bus_peers(self) -> list[str]:
         return [self.bus_endpoint(p) for p in (self.bus_vehicle, self.bus_autopilot, self.bus_recorder)]

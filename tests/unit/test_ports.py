@@ -20,3 +20,17 @@ def test_free_instance_claims_across_processes():
                             " free_instance; print(free_instance(40))"],
                            capture_output=True, text=True, check=True)
     assert int(again.stdout) == n
+
+
+def test_no_two_instances_share_a_port():
+    """Every port of every instance 0..99 is its own: an autopilot streams to its ground station's
+    and offboard ports, so an overlap (PX4's 14540 + N offboard meets 14550 + N at N = 10) is
+    one stack's telemetry in another's ground station."""
+    from landing_contract.ports import MAX_INSTANCES, Ports
+
+    owner: dict[int, tuple[int, str]] = {}
+    for n in range(MAX_INSTANCES):
+        for link, port in Ports(n).all().items():
+            assert port not in owner, f"instance {n} {link} = {port} is also {owner[port]}"
+            owner[port] = (n, link)
+    assert Ports(0).offboard == 14540 and Ports(0).gcs == 14550 and Ports(0).hil == 4560   # PX4's
