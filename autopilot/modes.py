@@ -44,8 +44,9 @@ SETTLE_SPEED = 0.25         # [m/s] a waypoint counts as reached below this spee
 
 def _approach(direction: np.ndarray, speed: float, p: np.ndarray) -> dict:
     """The final approach's state: its unit line and speed, the ramp's speed and acceleration,
-    the reference point on the line, the speed trim."""
-    return {"dir": direction, "speed": speed, "v": 0.0, "a": 0.0, "p": p.copy(), "trim": 0.0}
+    the reference point on the line (floats, as the cycle works on it), the speed trim."""
+    return {"dir": direction, "speed": speed, "v": 0.0, "a": 0.0, "p": tuple(p.tolist()),
+            "trim": 0.0}
 
 
 @dataclass
@@ -253,7 +254,7 @@ class Modes:
             acc = a["a"] + max(-jd, min(jd, a_goal - a["a"]))
             a["v"] = min(a["speed"], a["v"] + acc * dt)
             a["a"] = acc if a["v"] < a["speed"] else 0.0
-            (n0, n1, n2), (r0, r1, r2) = a["dir"].tolist(), a["p"].tolist()
+            (n0, n1, n2), (r0, r1, r2) = a["dir"].tolist(), a["p"]
             x0, x1, x2 = p.tolist()
             lead = (r0 - x0) * n0 + (r1 - x1) * n1 + (r2 - x2) * n2
             leash = APPROACH_LEAD_M + APPROACH_LEAD_S * a["speed"]
@@ -277,8 +278,9 @@ class Modes:
                 # integrates v_ref would otherwise run away from the held position)
                 v_cmd = min(v_cmd, max(0.0, v_along))
             r0, r1, r2 = r0 + n0 * v_cmd * dt, r1 + n1 * v_cmd * dt, r2 + n2 * v_cmd * dt
-            a["p"] = np.array((r0, r1, r2))
-            self.ref.p, self.ref.v = np.array((r0, r1, r2)), np.array((n0 * v_cmd, n1 * v_cmd, n2 * v_cmd))
+            a["p"] = (r0, r1, r2)
+            self.ref.p = np.array(a["p"])
+            self.ref.v = np.array((n0 * v_cmd, n1 * v_cmd, n2 * v_cmd))
             acc = a["a"]
             self.ref.a = np.array((n0 * acc, n1 * acc, n2 * acc)) if not leashed else np.zeros(3)
             self.ref.landing = True

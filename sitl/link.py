@@ -62,18 +62,18 @@ class DelayLine:
         if self.loss > 0.0 and unit_hash(self.seed, key, self.salt + 1) < self.loss:
             self.lost += 1
             return
+        self._insert(t_sent, value, key, self.salt + 2, False)
+        if self.duplication > 0.0 and unit_hash(self.seed, key, self.salt + _DUP) < self.duplication:
+            self.duplicated += 1
+            self._insert(t_sent, value, key, self.salt + _DUP + 1, True)
+
+    def _insert(self, t_sent: float, value, key: int, jitter_salt: int, is_copy: bool) -> None:
+        """Queue one copy, due after the delay and its own jitter draw."""
         extra = 0.0
         if self.jitter > 0.0:
-            extra = self.jitter * unit_hash(self.seed, key, self.salt + 2)
+            extra = self.jitter * unit_hash(self.seed, key, jitter_salt)
         self._n += 1
-        bisect.insort(self._due, (t_sent + self.delay + extra, self._n, value, False))
-        if self.duplication > 0.0 and unit_hash(self.seed, key, self.salt + _DUP) < self.duplication:
-            extra = 0.0
-            if self.jitter > 0.0:
-                extra = self.jitter * unit_hash(self.seed, key, self.salt + _DUP + 1)
-            self.duplicated += 1
-            self._n += 1
-            bisect.insort(self._due, (t_sent + self.delay + extra, self._n, value, True))
+        bisect.insort(self._due, (t_sent + self.delay + extra, self._n, value, is_copy))
 
     def pop_due(self, now: float, eps: float = 1e-9):
         """The newest value whose due time has come (older due ones are superseded), or None."""

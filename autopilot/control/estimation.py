@@ -352,8 +352,7 @@ class StateFilter:
 
     def reset(self) -> None:
         self._live = False
-        self._st = np.zeros(10)                 # p̂, v̂, q̂ of `_complementary_step`
-        self._o = np.zeros(19)
+        self._st = np.zeros(19)                 # p̂, v̂, q̂ of `_complementary_step`, then R̂
         self._out = ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0],
                      [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0])
 
@@ -394,10 +393,9 @@ class StateFilter:
             st = self._st
             st[0:3], st[3:6], st[6:10] = p_meas, v_meas, q_meas
         gx, gy, gz = gyro
-        o = self._o
         _complementary_step(*p_meas, *v_meas, *q_meas, gx, gy, gz, *specific_force, self.dt,
-                            self._st, self._prm, o)
-        o = o.tolist()
+                            self._st, self._prm)
+        o = self._st.tolist()
         p, v, q = o[0:3], o[3:6], o[6:10]
         R = [o[10:13], o[13:16], o[16:19]]
         omega = [gx, gy, gz]
@@ -413,11 +411,11 @@ def _quat_r9(w: float, x: float, y: float, z: float):
             2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
 
 
-@kernel(types.void(*([F8] * 17), VEC, VEC, VEC))
+@kernel(types.void(*([F8] * 17), VEC, VEC))
 def _complementary_step(pm0, pm1, pm2, vm0, vm1, vm2, mw, mx, my, mz, gx, gy, gz, fx, fy, fz, dt,
-                        st, prm, out):
-    """One cycle of `StateFilter` (see its docstring): st = (p̂, v̂, q̂) in and out, prm = (K00,
-    K01, K10, K11, k_att, g), out = (p̂, v̂, q̂, R row by row)."""
+                        st, prm):
+    """One cycle of `StateFilter` (see its docstring): st = (p̂, v̂, q̂) in and out, followed by
+    the new q̂'s R row by row; prm = (K00, K01, K10, K11, k_att, g)."""
     # Attitude: propagate with the gyro, then correct towards the estimate.
     w, x, y, z = st[6], st[7], st[8], st[9]
     h = 0.5 * dt
@@ -436,28 +434,26 @@ def _complementary_step(pm0, pm1, pm2, vm0, vm1, vm2, mw, mx, my, mz, gx, gy, gz
     n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w * n, x * n, y * n, z * n
     st[6], st[7], st[8], st[9] = w, x, y, z
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _quat_r9(w, x, y, z)
+    R = _quat_r9(w, x, y, z)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
     # Translation: accelerometer-driven predictor, corrected by the estimate.
-    acc0 = r00 * fx + r01 * fy + r02 * fz
-    acc1 = r10 * fx + r11 * fy + r12 * fz
-    acc2 = r20 * fx + r21 * fy + r22 * fz - prm[5]
+    acc = (r00 * fx + r01 * fy + r02 * fz,
+           r10 * fx + r11 * fy + r12 * fz,
+           r20 * fx + r21 * fy + r22 * fz - prm[5])
+    p_meas, v_meas = (pm0, pm1, pm2), (vm0, vm1, vm2)
     k00, k01, k10, k11 = prm[0], prm[1], prm[2], prm[3]
     half = 0.5 * dt * dt
     for i in range(3):
-        a = acc0 if i == 0 else (acc1 if i == 1 else acc2)
-        pm = pm0 if i == 0 else (pm1 if i == 1 else pm2)
-        vm = vm0 if i == 0 else (vm1 if i == 1 else vm2)
+        a = acc[i]
         v = st[3 + i]
         p_ = st[i] + dt * v + half * a
         v_ = v + dt * a
-        ip = pm - p_
-        iv = vm - v_
+        ip = p_meas[i] - p_
+        iv = v_meas[i] - v_
         st[i] = p_ + k00 * ip + k01 * iv
         st[3 + i] = v_ + k10 * ip + k11 * iv
-    for i in range(10):
-        out[i] = st[i]
-    out[10], out[11], out[12], out[13], out[14] = r00, r01, r02, r10, r11
-    out[15], out[16], out[17], out[18] = r12, r20, r21, r22
+    for i in range(9):
+        st[10 + i] = R[i]
 
 
 def _quat_R(w: float, x: float, y: float, z: float) -> list:

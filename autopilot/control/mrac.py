@@ -312,6 +312,15 @@ def etd1_scalar(a: float, dt: float) -> tuple[float, float]:
 
 
 @helper
+def _etd_step_coefficients(a: float, dt: float, multistep: bool) -> tuple[float, float, float]:
+    """(E, c_now, c_prev) of one step: ETD2's, or ETD1's (c_prev = 0) when there is no f_{n-1}."""
+    if multistep:
+        return etd2_scalar(a, dt)
+    E, c = etd1_scalar(a, dt)
+    return E, c, 0.0
+
+
+@helper
 def _adapt(rz, r3, r4, r5, nr, sp, cp, s_t, ct, mass, ixx, iyy, izz, boost, prm, st, XX, PH,
            V, Wa):
     """Eq. 17-19, one ETD2 step each."""
@@ -338,38 +347,24 @@ def _adapt(rz, r3, r4, r5, nr, sp, cp, s_t, ct, mass, ixx, iyy, izz, boost, prm,
         lz, lx, ly, lyaw = lk * gz * mass, lk * grp * ixx, lk * grp * iyy, lk * gyaw * izz
     else:
         lz, lx, ly, lyaw = lk * gz, lk * grp, lk * grp, lk * gyaw
-    if st[_HAVE_PREV] >= 0.5:                            # ETD2
-        ez, nz, pz = etd2_scalar(lz, dt)
-        er, nr_, pr = etd2_scalar(lx, dt)
-        eq, nq, pq = etd2_scalar(ly, dt)
-        ey, ny, py = etd2_scalar(lyaw, dt)
-        ev, nv, pv = etd2_scalar(lk * gv, dt)
-    else:                                                # ETD1 start (no f_{n-1})
-        ez, nz = etd1_scalar(lz, dt)
-        er, nr_ = etd1_scalar(lx, dt)
-        eq, nq = etd1_scalar(ly, dt)
-        ey, ny = etd1_scalar(lyaw, dt)
-        ev, nv = etd1_scalar(lk * gv, dt)
-        pz = pr = pq = py = pv = 0.0
-        st[_HAVE_PREV] = 1.0
-    # Eq. 17: Ŵ <- E Ŵ + c_n f_n + c_p f_{n-1}, f = Φ (Γ_W M̂_x r̄_c)ᵀ
-    cn0, cn1, cn2, cn3 = g0 * nz, g1 * nr_, g2 * nq, g3 * ny
-    cp0, cp1, cp2, cp3 = st[_GP] * pz, st[_GP + 1] * pr, st[_GP + 2] * pq, st[_GP + 3] * py
+    multistep = st[_HAVE_PREV] >= 0.5                    # ETD2; else its ETD1 start
+    st[_HAVE_PREV] = 1.0
+    ez, nz, pz = _etd_step_coefficients(lz, dt, multistep)
+    er, nr_, pr = _etd_step_coefficients(lx, dt, multistep)
+    eq, nq, pq = _etd_step_coefficients(ly, dt, multistep)
+    ey, ny, py = _etd_step_coefficients(lyaw, dt, multistep)
+    ev, nv, pv = _etd_step_coefficients(lk * gv, dt, multistep)
+    # Eq. 17: Ŵ <- E Ŵ + c_n f_n + c_p f_{n-1}, f = Φ (Γ_W M̂_x r̄_c)ᵀ, per column z, φ, θ, ψ
+    E = (ez, er, eq, ey)
+    cn = (g0 * nz, g1 * nr_, g2 * nq, g3 * ny)
+    cp_ = (st[_GP] * pz, st[_GP + 1] * pr, st[_GP + 2] * pq, st[_GP + 3] * py)
     w = 0.0
     for i in range(Wa.shape[0]):
         p0, p1 = PH[0, i], PH[1, i]
-        x = ez * Wa[i, 0] + (p0 * cn0 + p1 * cp0)
-        Wa[i, 0] = x
-        w += x * x
-        x = er * Wa[i, 1] + (p0 * cn1 + p1 * cp1)
-        Wa[i, 1] = x
-        w += x * x
-        x = eq * Wa[i, 2] + (p0 * cn2 + p1 * cp2)
-        Wa[i, 2] = x
-        w += x * x
-        x = ey * Wa[i, 3] + (p0 * cn3 + p1 * cp3)
-        Wa[i, 3] = x
-        w += x * x
+        for j in range(4):
+            x = E[j] * Wa[i, j] + (p0 * cn[j] + p1 * cp_[j])
+            Wa[i, j] = x
+            w += x * x
     # Eq. 18: V̂ <- E V̂ + c_n f_n + c_p f_{n-1}, f = Γ_V ‖r̄_c‖ X_nn Φᵀ
     s0, s1 = sv * nv, st[_SVP] * pv
     v = 0.0
