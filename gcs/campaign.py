@@ -183,22 +183,37 @@ class Campaign:
         return con
 
 
+def column_of(point: dict, scenario: str | None, axis: str) -> str:
+    """The column a flight goes in: its value on the column axis, or, where the campaign does
+    not vary that key, the flight's own scenario value of it (its controller, say)."""
+    if axis in point:
+        return str(point[axis])
+    try:
+        value = json.loads(scenario) if scenario else {}
+        for part in axis.split("."):
+            value = value[part]
+    except (KeyError, TypeError, ValueError):
+        return "-"
+    return str(value)
+
+
 def report(con: sqlite3.Connection, col_axis="controller.variant") -> str:
     """A table of outcome, J and measured impact speed per grid point (one row per combination of
     every other axis: incline, speed, seed, ...) and per controller, and the totals."""
     have = {row[1] for row in con.execute("PRAGMA table_info(flights)")}
     v_col = "v_impact" if "v_impact" in have else "NULL"        # databases from before it
-    rows = [(json.loads(k), s, reason, J, v) for k, s, reason, J, v in
-            con.execute(f"SELECT key, success, reason, J, {v_col} FROM flights WHERE error IS NULL")]
+    rows = [(json.loads(k), s, reason, J, v, column_of(json.loads(k), sc, col_axis))
+            for k, s, reason, J, v, sc in con.execute(
+                f"SELECT key, success, reason, J, {v_col}, scenario FROM flights WHERE error IS NULL")]
     if not rows:
         return "no flights recorded"
-    cols = sorted({str(p.get(col_axis, "-")) for p, *_ in rows})
+    cols = sorted({c for *_, c in rows})
     first = ("world.incline_deg", "mission.impact_speed", "mission.approach", "world.friction", "seed")
     present = sorted(dict.fromkeys(a for p, *_ in rows for a in p if a != col_axis),
                      key=lambda a: (first.index(a) if a in first else len(first), a))
     grid: dict = {}
-    for p, s, reason, J, v in rows:
-        grid.setdefault(tuple(p.get(a) for a in present), {})[str(p.get(col_axis, "-"))] = (s, reason, J, v)
+    for p, s, reason, J, v, c in rows:
+        grid.setdefault(tuple(p.get(a) for a in present), {})[c] = (s, reason, J, v)
     head = " ".join(f"{a.split('.')[-1]:>13s}" for a in present)
     lines = [head + "".join(f" {c:>28s}" for c in cols)]
     for key in sorted(grid, key=lambda k: tuple(float(x) if isinstance(x, (int, float)) else 0 for x in k)):
@@ -214,8 +229,8 @@ def report(con: sqlite3.Connection, col_axis="controller.variant") -> str:
     lines.append("(@ measured impact speed, m/s)")
     lines.append("")
     for c in cols:
-        js = [J for p, s, r, J, v in rows if str(p.get(col_axis, "-")) == c]
-        ok = sum(s for p, s, r, J, v in rows if str(p.get(col_axis, "-")) == c)
+        js = [J for p, s, r, J, v, col in rows if col == c]
+        ok = sum(s for p, s, r, J, v, col in rows if col == c)
         lines.append(f"{c:>12s}: {ok}/{len(js)} landed, J_total = {sum(js):,.1f}, mean J = {sum(js) / len(js):,.1f}")
     errors = [json.loads(k) for (k,) in
               con.execute("SELECT key FROM flights WHERE error IS NOT NULL")]

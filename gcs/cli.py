@@ -74,8 +74,21 @@ def land(a) -> int:
     print(f"gcs: {verdict} ({detail}); J = {r.J:.1f}")
     print(f"gcs: simulated {r.sim_s:.1f} s in {r.wall_s:.1f} s wall (real-time factor {r.rtf:.2f})"
           + integrity_note(r.integrity, a.connect))
+    if sc["mission"]["hold_s"] > 0.0:
+        print(hold_note(r.log))
     print(f"gcs: log {r.log}")
     return 0 if a.exit_zero or o.success else 1
+
+
+def hold_note(log: Path) -> str:
+    """One line on a flight's hover hold, from its log (gcs/score.py)."""
+    from .score import HOLD_SETTLED_S, score_log
+    s = score_log(log)
+    if s.hold_rms is None:
+        return "gcs: hold: no hold found in the log"
+    mass = "" if s.mass_error is None else f", mass estimate {s.mass_error:+.2%}"
+    return (f"gcs: hold {s.hold_s:.1f} s: position error {s.hold_rms * 1e3:.1f} mm RMS over its"
+            f" last {HOLD_SETTLED_S:g} s{mass}")
 
 
 def score(a) -> int:

@@ -17,6 +17,8 @@ from xml.sax.saxutils import escape
 
 from landing_contract.outcome import J_FAIL
 
+from .campaign import column_of
+
 __all__ = ["heatmap_svg", "colour"]
 
 J_LOW = 10.0                       # the colour scale's lower end [J]
@@ -38,11 +40,11 @@ def colour(J: float, n: int = 1) -> str:
 
 def _cells(con: sqlite3.Connection, x_axis: str, y_axis: str, col_axis: str):
     out: dict = {}
-    for key, s, J in con.execute("SELECT key, success, J FROM flights WHERE error IS NULL"):
+    for key, s, J, sc in con.execute("SELECT key, success, J, scenario FROM flights WHERE error IS NULL"):
         p = json.loads(key)
         if x_axis not in p or y_axis not in p or J is None:
             continue
-        c = out.setdefault(str(p.get(col_axis, "-")), {}).setdefault((p[y_axis], p[x_axis]),
+        c = out.setdefault(column_of(p, sc, col_axis), {}).setdefault((p[y_axis], p[x_axis]),
                                                                       [0.0, 0, 0])
         c[0] += J
         c[1] += 1

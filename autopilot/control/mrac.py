@@ -32,7 +32,9 @@ Readings and choices (the paper is silent; each is a parameter):
   Γ_W is (unit test). NN_LEAK_MX = 1 (ours, off by default) weights the leakage by M̂_x's
   diagonal (m̂, Îxx, Îyy, Îzz) too -- Lewis's law with Γ_W M̂_x as its rate -- and the bound
   loses its Î: ΣΦ² Z_B σ_c1/γ ≈ 2.2 ΣΦ². It is the reading under which the network can hold a
-  CoM offset's torque at all; tests/integration/test_controllers.py has what it does in flight.
+  CoM offset's torque at all. With it, GAMMA_W_SCALE = 100 (Table 1's rate then learns on a
+  ~10⁴ s scale) and GAMMA_V = 0 it learns in seconds: scenarios/hover-com-offset.toml has the
+  flags and the figures, tests/integration/test_controllers.py what it does in flight.
 * V̂ starts at a seeded uniform draw in ±NN_V_INIT (0.1): with V̂ = 0, Φ = tanh(0) = 0 and both
   Eq. 17 and Eq. 18 have a zero forcing term for ever. Ŵ starts at 0, ĉ1 at 0.
 * ĉ1 is clamped to [0, C1_MAX] (§2.4.2's "preset software saturation limit ĉ1,max"; value not

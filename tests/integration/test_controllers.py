@@ -1,40 +1,46 @@
 """The paper's controllers (`proposed`, `no_nn`) flown closed loop in the real lockstep stack.
 
 Real processes, the full plant (per-flight perturbation, ESC, BEMT, ground effect, LuGre,
-IMU and estimator noise and delays), five flights, each flown once per module and shared by the
-tests (~2 min). Lockstep flights are deterministic for a seed; the figures measured when the
-tests were written:
+IMU and estimator noise and delays): three hover flights and the steep sweep, each flown once
+per module and shared by the tests (~3 min). Lockstep flights are deterministic for a seed; the
+figures measured when the tests were written:
 
-* hover above the platform with a 0.1 m CoM offset ([plant] com_offset = [0.1, 0, -0.03],
-  seed 3, 6 s hold): RMS of truth p - control p_ref over the last 4 s of the hold 50.7 mm
-  (`proposed`) vs 57.7 mm (`no_nn`), ratio 0.88 (before the mission's references were
-  smoothed, modes.py: 52.6 vs 59.3 mm, the figures of the experiments below). Both are a
-  steady x offset: the attitude loop has no integral, so the offset's ~1 N m is held by a ~4°
-  attitude error whose thrust tilt the position loop holds with ~5 cm. The network does not learn it, and no learning rate makes it:
+* hover above the platform with a 0.1 m CoM offset (scenarios/hover-com-offset.toml:
+  [plant] com_offset = [0.1, 0, -0.03], seed 3, 6 s hold; `gcs score` gives the RMS of truth
+  p - control p_ref over the hold's last 4 s): 57.7 mm with `no_nn`, 50.7 mm with `proposed`
+  (ratio 0.88), 39.0 mm with `proposed` under the learning reading LEARNING (ratio 0.68).
+  All are a steady x offset: the attitude loop has no integral, so the offset's ~1.5 N m is
+  held by a ~4° attitude error whose thrust tilt the position loop holds with ~5 cm.
+  With Table 1's values the network does not learn it, and no learning rate makes it:
   Eq. 17's forcing is weighted by M̂_x (Î ≈ 0.01 kg m² on the attitude rows) and its leakage
   κ‖r̄_c‖ŴΓ_W is not, so the equilibrium Ŵ = Φ (M̂_x r̄_c)ᵀ / (κ‖r̄_c‖) does not depend on Γ_W
   and its output ‖Ŵᵀ Φ‖ ≲ ΣΦ² Î / κ with κ = ĉ1/Z_B ≈ (γ/σ_c1) ‖r̄_c‖ / Z_B stays a few rad/s²
   against the ~90 rad/s² the offset needs. Measured: GAMMA_W_SCALE ×10⁴, ×10⁵, ×10⁶ give
   51.9, 52.2, 50.3 mm (‖Ŵ‖_F 4.0, 7.1, 8.3); only a smaller κ helps (SIGMA_C1 = 300 with
-  ×10⁴: 40.4 mm, but that flight crashed on landing). The 11 % that `proposed` gains comes from
+  ×10⁴: 40.4 mm, but that flight crashed on landing). The 12 % that `proposed` gains comes from
   the attitude gain K_nn_eff K_d,in + K_z (‖Ẑ‖_F + Z_B), ~13 % higher with the network: the V̂ in
   Eq. 11's ‖Ẑ‖_F and Eq. 12's expansion (K_nn_eff ≈ 33 under the persistent error vs Z_B = 16.4
-  in `no_nn`). With NN_LEAK_MX = 1 (Eq. 17's leakage weighted by M̂_x like its forcing, see
-  mrac.py) and GAMMA_W_SCALE ×10⁵ the network does take part: its pitch output (telemetry
-  `nn_theta`) reaches -6 rad/s² (43.2 mm) and with GAMMA_V ×10 -12 to -16 rad/s², ~15 % of
-  the torque (38.4 mm, ratio 0.65); but V̂ then grows Hebbian-fashion, the larger ‖V̂‖ stiffens
-  Eq. 11's robust gain until roll limit-cycles, ĉ1 and so κ rise and the output collapses (15 s
-  hold: 50.4 vs 58.4 mm, 0.86). A larger V̂(0) (NN_V_INIT 0.3-1.0) gives 34-37 mm, through the
-  robust gain alone (network output ~1 rad/s²) and with the same roll limit cycle. With V̂
-  held at its draw (GAMMA_V = 0), NN_LEAK_MX = 1 and GAMMA_W_SCALE = 100 (×7·10⁴) a 15 s hold
-  gives 39.3 mm against 58.0 mm (ratio 0.68) without the collapse, but the pitch output stays
-  at -4.5 rad/s² (~5 % of the torque): the gain is ‖Ŵ‖_F (3.5) in Eq. 11's robust gain again.
+  in `no_nn`).
+  The learning reading: NN_LEAK_MX = 1 (Eq. 17's leakage weighted by M̂_x like its forcing, see
+  mrac.py), GAMMA_W_SCALE = 100 (×7·10⁴ Table 1's: with the weighted leakage Table 1's rate
+  learns on a ~10⁴ s scale) and GAMMA_V = 0 (V̂ held at its draw; Γ_V is not given). The
+  network's pitch output settles at -4.9 rad/s² (~0 with Table 1's values), ~5 % of the torque
+  the offset needs; most of the gain is again the robust term, now through ‖Ŵ‖_F (~3.5), and
+  the pitch rate's noise rises from 2.3 to 5.9 °/s (std). A 15 s hold gives 39.3 vs 58.0 mm.
+  On the 5 x 5 grid (scenarios/grid-5x5.toml, `proposed` only) it lands 21/25, J_total 84,006
+  (Table 1's values: 20/25, 103,465; it also lands 60° at 0.5 m/s).
+  What did not work: with GAMMA_V > 0 V̂ grows Hebbian-fashion, the larger ‖V̂‖ stiffens Eq. 11's
+  robust gain until roll limit-cycles, ĉ1 and so κ rise and the output collapses (GAMMA_V ×10,
+  GAMMA_W_SCALE ×10⁵: 38.4 mm over 6 s, 50.4 vs 58.4 mm over 15 s). A larger V̂(0)
+  (NN_V_INIT 0.3-1.0) gives 34-37 mm through the robust gain alone, with a roll limit cycle
+  (NN_V_INIT 0.5 with LEARNING: 34.1 mm, roll rate std 75 °/s).
   The bound behind all of these: with ĉ1 at Eq. 19's equilibrium (γ/σ_c1) ‖r̄_c‖, Eq. 17's
   steady output on a row is at most ΣΦ² M̂_jj Z_B σ_c1 / (γ ‖r̄_c‖) ≤ 30 · 2.19 · M̂_jj / ‖r̄_c‖,
   i.e. ≤ 0.66/‖r̄_c‖ rad/s² with Î ≈ 0.01 kg m², against ~90 rad/s² needed at ‖r̄_c‖ ≈ 0.8:
   Eq. 17 as printed cannot cancel the offset whatever Γ_W is (with NN_LEAK_MX the bound is
   66/‖r̄_c‖, reached only with every hidden unit saturated, which V̂(0) = ±0.1 does not give).
-* m̂ after take-off against the drawn mass: +1.0 % (`proposed`), +0.3 % (`no_nn`).
+* m̂ after take-off against the drawn mass: +0.95 % (`proposed`), +0.26 % (`no_nn`), +0.59 %
+  (learning).
 * steep incline, 45°, 5 m/s (vertical approach, high friction). Single flights there are
   chaotic: the outcome flips with 0.1 m/s of impact speed, and with the last bits of the
   floating point, which differ between CPUs (numpy and OpenBLAS pick their kernels by CPU;
@@ -57,22 +63,26 @@ tests were written:
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from gcs.cli import hold_note
 from gcs.flight import Flight
-from landing_contract.scenario import defaults, merge
+from gcs.score import HOLD_SETTLED_S, score_log
+from landing_contract.scenario import defaults, load, merge
 
 pytestmark = pytest.mark.integration
 
 SEED = 3
-HOLD_S = 6.0
-SETTLED_S = 4.0              # the last seconds of the hold that count as settled
-COM_OFFSET = [0.1, 0.0, -0.03]
+HOVER = Path(__file__).parents[2] / "scenarios" / "hover-com-offset.toml"
+HOLD_S = 6.0                 # the file's hold (gcs.score: its last 4 s count as settled)
+# the reading under which the network learns the offset (see the module docstring)
+LEARNING = {"NN_LEAK_MX": 1.0, "GAMMA_V": 0.0, "GAMMA_W_SCALE": 100.0}
+HOVER_FLIGHTS = {"no_nn": ("no_nn", None), "proposed": ("proposed", None),
+                 "learning": ("proposed", LEARNING)}
 
 # the steep sweep: seeds in this order at 45°, 5 m/s until `baseline` tips over where `proposed`
 # lands (see the module docstring); both with their defaults
@@ -88,68 +98,33 @@ def scenario(variant: str, **sections) -> dict:
     return merge(s, sections)
 
 
-def read_log(path: Path) -> dict[str, list[dict]]:
-    """Channel suffix ("vehicle/truth", "autopilot/control", ...) -> its JSON messages."""
-    out: dict[str, list[dict]] = {}
+def hover_scenario(variant: str, params: dict | None = None) -> dict:
+    s = merge(load(HOVER), {"controller": {"variant": variant}})
+    return merge(s, {"controller": {"params": params}}) if params else s
+
+
+def nn_pitch(path: Path, t_from: float, t_to: float) -> float:
+    """Mean of the network's pitch output (P Ŵᵀ Φ)_θ [rad/s²] between two times."""
+    out = []
     with open(path, "rb") as f:
         for _s, ch, m in make_reader(f).iter_messages(log_time_order=True):
-            if not ch.topic.startswith("/sitl/"):
-                continue
-            try:
-                msg = json.loads(m.data)
-            except ValueError:
-                continue
-            out.setdefault(ch.topic.split("/", 3)[-1], []).append(msg)
-    return out
-
-
-def hold_window(control: list[dict]) -> tuple[float, float]:
-    """(t0, t1) of the longest stretch with a constant position reference before the landing:
-    the mode's hold above the platform (it starts when the reference arrives, so the vehicle's
-    arrival transient is inside it)."""
-    t = np.array([c["t"] for c in control])
-    p = np.array([c["p_ref"] for c in control])
-    same = np.all(np.abs(np.diff(p, axis=0)) < 1e-9, axis=1)
-    best, start = (0, 0), None
-    for i, s in enumerate(np.r_[same, False]):
-        if s and start is None:
-            start = i
-        elif not s and start is not None:
-            if i - start > best[1] - best[0]:
-                best = (start, i)
-            start = None
-    return float(t[best[0]]), float(t[best[1]])
-
-
-def hover_rms(log: dict) -> float:
-    """RMS of truth p - control p_ref over the last SETTLED_S of the hold [m]."""
-    ctl = log["autopilot/control"]
-    t0, t1 = hold_window(ctl)
-    assert t1 - t0 >= HOLD_S, (t0, t1)
-    ts = np.array([c["t"] for c in ctl])
-    keep = (ts >= t1 - SETTLED_S) & (ts <= t1)
-    ref = {round(c["t"], 4): c["p_ref"] for c, k in zip(ctl, keep) if k}
-    err = [np.subtract(m["p"], ref[round(m["t"], 4)]) for m in log["vehicle/truth"]
-           if round(m["t"], 4) in ref]
-    assert len(err) > 100, len(err)
-    err = np.array(err)
-    return float(math.sqrt(np.mean(np.sum(err * err, axis=1))))
-
-
-def true_mass(log: dict) -> float:
-    start = [e for e in log["vehicle/episode"] if e["event"] == "start"][-1]
-    return float(start["info"]["plant"]["draw"]["mass"])
+            if ch.topic.endswith("/autopilot/control"):
+                c = json.loads(m.data)
+                if t_from <= c["t"] <= t_to:
+                    out.append(c["internals"].get("nn_theta", 0.0))
+    return float(np.mean(out))
 
 
 @pytest.fixture(scope="module")
 def hover(tmp_path_factory):
-    """`proposed` and `no_nn` with a 0.1 m CoM offset, holding above the platform, then landing."""
+    """`no_nn`, `proposed` and `proposed` under the learning reading with a 0.1 m CoM offset,
+    holding above the platform, then landing: variant -> (result, score)."""
     d = tmp_path_factory.mktemp("hover")
     out = {}
-    for v in ("proposed", "no_nn"):
-        sc = scenario(v, plant={"com_offset": COM_OFFSET}, mission={"hold_s": HOLD_S})
-        r = Flight(sc, log_dir=d, log_name=f"hover-{v}.mcap", verbose=False).run()
-        out[v] = (r, read_log(r.log))
+    for name, (v, params) in HOVER_FLIGHTS.items():
+        r = Flight(hover_scenario(v, params), log_dir=d, log_name=f"hover-{name}.mcap",
+                   verbose=False).run()
+        out[name] = (r, score_log(r.log))
     return out
 
 
@@ -183,27 +158,40 @@ def steep(tmp_path_factory):
 
 
 def test_hover_flights_land(hover):
-    for v, (r, _log) in hover.items():
-        assert r.outcome.success, (v, r.outcome)
+    for name, (r, sc) in hover.items():
+        assert r.outcome.success, (name, r.outcome)
+        assert sc.hold_s >= HOLD_S, (name, sc.hold_s)
+        line = hold_note(r.log)                # what `gcs land` prints after such a flight
+        assert f"{sc.hold_rms * 1e3:.1f} mm RMS" in line and f"{sc.mass_error:+.2%}" in line, line
 
 
 def test_proposed_holds_position_better_than_no_nn(hover):
-    """§3.1.1: the ablation without the network holds a CoM offset less well (measured ratio
-    0.88, see the module docstring for why it is not larger)."""
-    rms = {v: hover_rms(log) for v, (_r, log) in hover.items()}
+    """§3.1.1 with Table 1's values: the ablation without the network holds a CoM offset less
+    well (measured ratio 0.88; through the gains, not the network's output: see the module
+    docstring)."""
+    rms = {name: sc.hold_rms for name, (_r, sc) in hover.items()}
     assert rms["proposed"] < 0.06, rms
     assert rms["proposed"] < 0.95 * rms["no_nn"], rms
 
 
-@pytest.mark.parametrize("variant", ["proposed", "no_nn"])
-def test_mass_estimate_within_3_percent(hover, variant):
+def test_learning_network_holds_position_clearly_better_than_no_nn(hover):
+    """The same hover under the learning reading (LEARNING): measured ratio 0.68, with the
+    network's pitch output taking part (-4.9 rad/s² against ~0 with Table 1's values)."""
+    rms = {name: sc.hold_rms for name, (_r, sc) in hover.items()}
+    assert rms["learning"] < 0.75 * rms["no_nn"], rms
+    pitch = {}
+    for name in ("proposed", "learning"):
+        r, sc = hover[name]
+        pitch[name] = nn_pitch(r.log, sc.hold[1] - HOLD_SETTLED_S, sc.hold[1])
+    assert abs(pitch["learning"]) > 5 * abs(pitch["proposed"]), pitch
+
+
+@pytest.mark.parametrize("name", list(HOVER_FLIGHTS))
+def test_mass_estimate_within_3_percent(hover, name):
     """§2.3.5: m̂ after take-off (its value once the learning window has locked it, read at
     the end of the hold) against the plant's drawn mass."""
-    _r, log = hover[variant]
-    ctl = log["autopilot/control"]
-    _t0, t1 = hold_window(ctl)
-    m_hat = [c["internals"]["m_hat"] for c in ctl if c["t"] <= t1][-1]
-    assert m_hat == pytest.approx(true_mass(log), rel=0.03)
+    _r, sc = hover[name]
+    assert abs(sc.mass_error) < 0.03, sc.mass_error
 
 
 @pytest.mark.timeout(1800)                  # the sweep's fixture: up to 40 flights

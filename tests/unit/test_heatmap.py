@@ -13,14 +13,14 @@ from gcs.heatmap import colour, heatmap_svg
 NS = "{http://www.w3.org/2000/svg}"
 
 
-def db(rows):
+def db(rows, scenario="{}"):
     con = sqlite3.connect(":memory:")
     con.execute(SCHEMA)
     for key, ok, J in rows:
         con.execute(f"INSERT INTO flights ({', '.join(COLUMNS)}) VALUES "
                     f"({', '.join('?' * len(COLUMNS))})",
-                    (json.dumps(key), "{}", ok, "settled" if ok else "tilt", None, None, None, J,
-                     *[None] * (len(COLUMNS) - 8)))
+                    (json.dumps(key), scenario, ok, "settled" if ok else "tilt", None, None, None,
+                     J, *[None] * (len(COLUMNS) - 8)))
     con.commit()
     return con
 
@@ -95,3 +95,16 @@ def test_report_names_the_flights_that_ended_in_an_error():
     assert "flown twice" not in out                  # a failed retry is a flight not flown
     con.execute("UPDATE flights SET retried = 'vehicle: killed' WHERE J = 21.0")
     assert "1 flight(s) flown twice" in report(con)
+
+
+def test_a_campaign_of_one_controller_is_labelled_with_it():
+    """A campaign that does not vary the controller puts its flights under the scenario's
+    controller, in the report's totals and the heatmap's panel, not under '-'."""
+    from gcs.campaign import report
+
+    rows = [({"world.incline_deg": a, "mission.impact_speed": v}, 1, a + v)
+            for a in (10.0, 30.0) for v in (0.5, 1.5)]
+    con = db(rows, scenario=json.dumps({"controller": {"variant": "no_rules"}}))
+    assert "no_rules: 4/4 landed, J_total = 84.0" in report(con)
+    titles = [t.text for t in ET.fromstring(heatmap_svg(con)).iter(f"{NS}title")]
+    assert titles and all(t.startswith("no_rules: ") for t in titles), titles

@@ -97,3 +97,23 @@ def test_zmp_error_against_fhan_filtered_truth():
     off = {t: (x + 0.03, y - 0.04) for t, (x, y) in perfect.items()}      # a 5 cm constant error
     rmse, worst = zmp_error(truth, off, 0.0, 1.0)
     assert rmse == pytest.approx(0.05) and worst == pytest.approx(0.05)
+
+
+def test_hold_figures_of_a_hover_with_a_known_offset():
+    """A 2 s climb (a moving reference), a 6 s hold at a fixed reference, then an approach:
+    the hold is found from the reference alone; the vehicle sits 3 cm east and 4 cm low of it
+    over the hold's last 4 s (after a 20 cm arrival error before that, which must not count)."""
+    from gcs.score import HOLD_SETTLED_S, hold_figures
+
+    ts = [round(k * 1e-3, 6) for k in range(10001)]
+    control, truth = [], {}
+    for t in ts:
+        ref = [0.0, 0.0, t] if t < 2.0 else ([0.0, 0.0, 2.0] if t <= 8.0 else [t - 8.0, 0.0, 2.0])
+        control.append((t, ref, 1.515 if t >= 1.0 else 1.4))
+        err = [0.2, 0.0, 0.0] if t < 8.0 - HOLD_SETTLED_S else [0.03, 0.0, -0.04]
+        truth[t] = [r + e for r, e in zip(ref, err)]
+    (t0, t1), rms, mass_error = hold_figures(control, truth, 1.5)
+    assert t0 == pytest.approx(2.0, abs=2e-3) and t1 == pytest.approx(8.0, abs=2e-3)
+    assert rms == pytest.approx(0.05, rel=1e-9)
+    assert mass_error == pytest.approx(0.01)
+    assert hold_figures(control[:1], truth, 1.5) == (None, None, None)
