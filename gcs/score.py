@@ -168,6 +168,8 @@ def score_log(path: str | Path, rules: Rules | None = None) -> Score:
     if o.t_impact is not None and estimate:
         rmse, worst = zmp_error(true_zmp, estimate, o.t_impact, o.t_end or float("inf"))
     score = Score(path, o, penalty(o) if o.done else penalty(Outcome()), scenario, rmse, worst)
+    if hold and o.t_impact is not None:           # the hold is before the approach's impact
+        control = [c for c in control if c[0] < o.t_impact]
     if hold and control:
         score.hold, score.hold_rms, score.mass_error = hold_figures(control, truth_p, mass)
     return score

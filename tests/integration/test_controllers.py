@@ -25,10 +25,15 @@ figures measured when the tests were written:
   mrac.py), GAMMA_W_SCALE = 100 (×7·10⁴ Table 1's: with the weighted leakage Table 1's rate
   learns on a ~10⁴ s scale) and GAMMA_V = 0 (V̂ held at its draw; Γ_V is not given). The
   network's pitch output settles at -4.9 rad/s² (~0 with Table 1's values), ~5 % of the torque
-  the offset needs; most of the gain is again the robust term, now through ‖Ŵ‖_F (~3.5), and
-  the pitch rate's noise rises from 2.3 to 5.9 °/s (std). A 15 s hold gives 39.3 vs 58.0 mm.
+  the offset needs; most of the gain is again the robust term, now through ‖Ŵ‖_F (3.7 against
+  0.002 with Table 1's values; ‖r̄_c‖ 0.77 against 1.0), and the pitch rate's noise is 5.9 °/s
+  (std; 3.3 with Table 1's values, 2.3 in `no_nn`). A 15 s hold gives 39.3 vs 58.0 mm.
   On the 5 x 5 grid (scenarios/grid-5x5.toml, `proposed` only) it lands 21/25, J_total 84,006
-  (Table 1's values: 20/25, 103,465; it also lands 60° at 0.5 m/s).
+  (Table 1's values: 20/25, 103,465; it also lands 60° at 0.5 m/s), but on the steep sweep
+  below only 24/54 (Table 1's values 34/54, `baseline` 30/54; 40°: 15, 45°: 7, 50°: 2 of 18),
+  and with the contact boost scaled back to Table 1's contact rate (ALPHA_MRAC = 0.000392)
+  8/18 at 45°, one of them a flyaway. So it is a reading for studying the network's learning,
+  not a better default.
   What did not work: with GAMMA_V > 0 V̂ grows Hebbian-fashion, the larger ‖V̂‖ stiffens Eq. 11's
   robust gain until roll limit-cycles, ĉ1 and so κ rise and the output collapses (GAMMA_V ×10,
   GAMMA_W_SCALE ×10⁵: 38.4 mm over 6 s, 50.4 vs 58.4 mm over 15 s). A larger V̂(0)
