@@ -127,5 +127,16 @@ class GroundStation:
             raise LinkError(f"no PARAM_VALUE for {name} from the autopilot within {timeout:.1f} s")
         return got.param_value
 
+    def get_param(self, name: str, timeout: float = 0.5) -> float | None:
+        """PARAM_REQUEST_READ by name: its value, or None if the autopilot has no such parameter
+        (it does not answer for a name it does not know)."""
+        self._inbox.clear()
+        self.send(d.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
+        try:
+            return self._wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name,
+                                  timeout, f"PARAM_VALUE for {name}").param_value
+        except LinkError:
+            return None
+
     def close(self) -> None:
         self.link.close()

@@ -34,6 +34,14 @@ from .client import GroundStation, LinkError
 from .recorder import Recorder, unused_path
 
 STARTUP_TIMEOUT_S = 30.0
+#: controller parameters that model an effect of the plant, and the value that matches a plant
+#: with that effect switched off ([plant.effects]), set unless the scenario sets them itself, as
+#: an airframe's parameters are matched to its vehicle. YAW_JR_COMP's pre-filter cancels the
+#: rotors' spin-up reaction J_r Ω̇ (App. B.2, A12, the `gyroscopic` effect); on a plant without
+#: it the filter is a 0.19 s lag in the yaw loop, and with `gyroscopic` and `flapping` off
+#: `proposed` and `no_nn` yawed through ±150°, tipped over in the air and fell off the platform
+#: (seed 0, 8°, 0.8 m/s)
+EFFECT_PARAMS = {"gyroscopic": {"YAW_JR_COMP": 0.0}}
 # No truth sample (or no HEARTBEAT) for this long while flying: the stack is gone or hung. A
 # process that dies is seen at once (its exit), and each process reports a dead peer itself
 # within 1.5 s (landing_contract.liveness); this is for a stack that hangs without dying, so it
@@ -191,6 +199,14 @@ class Flight:
             got = self.gs.set_param(name, value)
             if not math.isclose(got, value, rel_tol=1e-6, abs_tol=1e-9):
                 raise FlightError(f"the autopilot did not accept parameter {name} = {value}")
+        for effect, params in EFFECT_PARAMS.items():
+            if self.scenario["plant"]["effects"].get(effect, True):
+                continue
+            for name, value in params.items():
+                if name in c["params"] or self.gs.get_param(name) is None:
+                    continue                        # the scenario's own, or not this variant's
+                self.gs.set_param(name, value)
+                self.say(f"gcs: {effect} is off in the plant: {name} = {value:g} to match it")
 
     def _fly(self) -> dict:
         announced = False

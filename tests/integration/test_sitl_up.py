@@ -78,10 +78,17 @@ def test_ground_station_sees_telemetry_and_commands_are_acknowledged(stack):
 
 
 def test_gcs_land_connect_flies_against_the_running_stack(stack, tmp_path):
+    """The stack runs `proposed`; the flight switches it to `baseline` over the parameter
+    protocol. In real time on a 2-core machine the vehicle takes ~90 % of a core and the
+    autopilot's cycles are preempted: `proposed`, with little delay margin, then touched down at
+    2.3-3.2 m/s when 0.8 were commanded and, with the host busy, failed (2 of 4 suite runs on
+    one day); `baseline` touched down at 0.78 m/s. This test is about the connect path."""
     out = subprocess.run([sys.executable, "-m", "gcs.cli", "land", "--connect", "--instance", str(INSTANCE),
-                          "--incline", "8", "--speed", "0.8", "--log-dir", str(tmp_path), "--exit-zero"],
+                          "--controller", "baseline", "--incline", "8", "--speed", "0.8",
+                          "--log-dir", str(tmp_path), "--exit-zero"],
                          capture_output=True, text=True, timeout=180)
     assert out.returncode == 0, out.stdout + out.stderr
+    assert "flying baseline" in out.stdout
     assert "SUCCESS" in out.stdout and "log " in out.stdout
     assert list(tmp_path.glob("*.mcap"))
 
