@@ -8,10 +8,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import sys
 
 from landing_contract.ports import PortBusy, Ports
+from landing_contract.signals import stop_on_interrupt_or_terminate
 
 from .hil import RESET, VehicleLost
 from .loop import Autopilot
@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     except (PortBusy, RuntimeError, ValueError, KeyError) as e:
         print(f"autopilot: {e}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    stop_on_interrupt_or_terminate()
     record = os.environ.get("AUTOPILOT_RECORD")
     if record:
         pilot.hil.decoder.tap = []

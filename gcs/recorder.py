@@ -79,6 +79,13 @@ class Recorder:
         self.own_session = session is None
         self.session = session or bus.open_session(ports, "recorder")
         self._sub = bus.subscribe_all(self.session, ports.instance, self._on_sample)
+        self._eos_q = self.session.declare_queryable(bus.eos_ack_key(ports.instance), self._on_eos_query)
+
+    def _on_eos_query(self, q) -> None:
+        """A closing publisher asks whether its end-of-stream is in (landing_contract.bus)."""
+        with self._lock:
+            have = sorted(self.eos)
+        q.reply(q.key_expr, json.dumps(have).encode())
 
     def _channel(self, suffix: str) -> int:
         ch = self._channels.get(suffix)
@@ -177,10 +184,11 @@ class Recorder:
     def close(self, metadata: dict | None = None) -> Path:
         if self.closed:
             return self.path
-        try:
-            self._sub.undeclare()
-        except Exception:
-            pass
+        for entity in (self._sub, self._eos_q):
+            try:
+                entity.undeclare()
+            except Exception:
+                pass
         with self._lock:
             self.closed = True
             meta = {"version": version(), "recorded_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}

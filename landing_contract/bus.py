@@ -117,6 +117,15 @@ def control_key(instance: int, verb: str) -> str:
     return f"{PREFIX}/{instance}/control/{verb}"
 
 
+def eos_ack_key(instance: int) -> str:
+    """A recorder's queryable: which roles' end-of-stream it has (a JSON list)."""
+    return f"{PREFIX}/{instance}/control/recorder/eos"
+
+
+#: how long a closing publisher waits for the recorders to confirm its end-of-stream [s]
+EOS_ACK_S = 1.5
+
+
 # keys published every cycle travel in batches of this many samples
 BATCH = {"vehicle/truth": 20, "vehicle/tf": 20, "vehicle/zmp": 20, "autopilot/status": 20, "autopilot/control": 20}
 
@@ -194,16 +203,45 @@ class Publisher:
                 self._pubs[suffix].put(b"\n".join(pending))
                 pending.clear()
 
-    def close(self, t: float) -> None:
-        """Flush, send the end-of-stream sample, give it a moment to leave, undeclare."""
+    def close(self, t: float) -> bool:
+        """Flush, send the end-of-stream sample, wait until every recorder has it, undeclare.
+        Returns whether they all confirmed it (True with no recorder listening).
+
+        A fixed pause before closing the session lost the end-of-stream of both processes of a
+        flight on a busy machine (seen in CI; the log said `complete: false` with every sample
+        in it): the session was closed with the sample still queued."""
         self.flush()
         self.put(f"{self.role}/eos", t, {"last_seq": dict(self.seq)})
-        time.sleep(0.05)
+        confirmed = self._await_eos_ack()
         for p in self._pubs.values():
             try:
                 p.undeclare()
             except Exception:
                 pass
+        return confirmed
+
+    def _await_eos_ack(self, timeout: float = EOS_ACK_S, step: float = 0.2) -> bool:
+        """Ask the recorders (their `eos_ack_key` queryable) until each lists this role. No
+        reply within a query's own time means none is listening; a query that times out
+        without a reply is a recorder held up (or none): asked again until `timeout`."""
+        end = time.monotonic() + timeout
+        while True:
+            t0 = time.monotonic()
+            left = end - t0
+            if left <= 0:
+                return False
+            try:
+                replies = [r.ok for r in self.session.get(eos_ack_key(self.instance),
+                                                          timeout=min(step, left))
+                           if r.ok is not None]
+            except Exception:
+                return False
+            if replies:
+                if all(self.role in json.loads(r.payload.to_bytes()) for r in replies):
+                    return True
+                time.sleep(0.01)
+            elif time.monotonic() - t0 < 0.5 * min(step, left):
+                return True                      # answered at once: no recorder listening
 
 
 def subscribe_all(session, instance: int, callback: Callable[[str, bytes], None]):

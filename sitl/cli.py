@@ -6,6 +6,7 @@ import sys
 import time
 
 from landing_contract.ports import Ports
+from landing_contract.signals import stop_on_interrupt_or_terminate
 
 from .stack import Stack, stop_instance
 
@@ -19,6 +20,7 @@ def _endpoints(p: Ports) -> str:
 
 
 def up(a) -> int:
+    stop_on_interrupt_or_terminate()          # Ctrl-C and `kill` stop the stack cleanly
     stack = Stack(a.instance, a.clock, a.controller, scenario=a.scenario)
     stack.start()
     print(f"sitl: stack {a.instance} up ({a.clock}, controller {a.controller})")
@@ -40,7 +42,10 @@ def up(a) -> int:
                 return 1
             time.sleep(0.2)
     except KeyboardInterrupt:
-        stack.stop()
+        killed = [n for n, c in stack.stop().items() if c == -9]
+        if killed:
+            print(f"sitl: the {' and the '.join(killed)} did not stop on SIGINT within 3 s; killed",
+                  file=sys.stderr)
         print("sitl: stopped")
         return 0
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import queue
-import signal
 import sys
 import time
 
@@ -27,6 +26,7 @@ from landing_contract.mavudp import MavUdp
 from landing_contract.outcome import Judge, Rules
 from landing_contract.ports import PortBusy, Ports
 from landing_contract.scenario import ScenarioError, defaults, merge
+from landing_contract.signals import stop_on_interrupt_or_terminate
 
 from .link import DelayLine, SensorPath
 from .plant import VehicleModel
@@ -306,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, PortBusy, RuntimeError, ValueError) as e:
         print(f"vehicle: {e}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    stop_on_interrupt_or_terminate()
     code = 0
     try:
         v.run()

@@ -121,3 +121,44 @@ def test_sitl_down_stops_a_stack_started_elsewhere():
     again = subprocess.run([sys.executable, "-m", "sitl.cli", "down", "--instance", str(inst)],
                            capture_output=True, text=True, timeout=30)
     assert again.returncode == 1 and "no stack" in again.stderr
+
+
+def test_sitl_up_stops_on_sigint_even_when_started_with_it_ignored():
+    """A stack started in the background of a shell without job control (a script's `&`, a CI
+    runner) inherits SIGINT ignored: Ctrl-C / `kill -INT` still stops it, and its vehicle and
+    autopilot close (exit 0) instead of being killed 3 s later without their end-of-stream."""
+    inst = 45
+    p = subprocess.Popen([sys.executable, "-m", "sitl.cli", "up", "--instance", str(inst), "--clock", "lockstep"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        assert f"stack {inst} up" in p.stdout.readline()
+        gs = GroundStation(Ports(inst))
+        gs.wait_heartbeat(20)
+        gs.close()
+        os.killpg(p.pid, signal.SIGINT)
+        out, err = p.communicate(timeout=10)
+        assert p.returncode == 0, err
+        assert "sitl: stopped" in out and "killed" not in err, (out, err)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("module", ["sitl.vehicle", "autopilot"])
+def test_a_stack_process_started_with_sigint_ignored_still_stops_on_it(module):
+    """`gcs land` started in such a background passes SIGINT-ignored on to its stack's vehicle
+    and autopilot (an ignored signal stays ignored across exec): each still closes on SIGINT,
+    exit 0, rather than waiting for the SIGKILL that loses its log's end-of-stream."""
+    p = subprocess.Popen([sys.executable, "-m", module, "--instance", "46", "--clock", "lockstep"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        time.sleep(2.5)                     # past its start-up (PyBullet, numba)
+        assert p.poll() is None, p.stderr.read()
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=2.5)
+        assert p.returncode == 0, err
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
