@@ -24,12 +24,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--controller", default="baseline", help="controller variant")
     ap.add_argument("--params", default="{}", help="JSON object of controller parameter overrides")
     a = ap.parse_args(argv)
+    stop_on_interrupt_or_terminate()
     try:
         pilot = Autopilot(Ports(a.instance), a.clock, a.controller, json.loads(a.params))
     except (PortBusy, RuntimeError, ValueError, KeyError) as e:
         print(f"autopilot: {e}", file=sys.stderr)
         return 2
-    stop_on_interrupt_or_terminate()
+    except KeyboardInterrupt:                  # stopped while starting: nothing opened to close
+        return 0
     record = os.environ.get("AUTOPILOT_RECORD")
     if record:
         pilot.hil.decoder.tap = []

@@ -299,6 +299,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--paused", action="store_true", help="start paused (lockstep: wait for resume)")
     a = ap.parse_args(argv)
     from landing_contract.scenario import load
+    stop_on_interrupt_or_terminate()
     try:
         scenario = load(a.scenario) if a.scenario else defaults()
         scenario["clock"] = a.clock
@@ -306,7 +307,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, PortBusy, RuntimeError, ValueError) as e:
         print(f"vehicle: {e}", file=sys.stderr)
         return 2
-    stop_on_interrupt_or_terminate()
+    except KeyboardInterrupt:                  # stopped while starting: nothing opened to close
+        return 0
     code = 0
     try:
         v.run()

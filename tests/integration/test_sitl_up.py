@@ -145,6 +145,35 @@ def test_sitl_up_stops_on_sigint_even_when_started_with_it_ignored():
             os.killpg(p.pid, signal.SIGKILL)
 
 
+def wait_until_up(module: str, instance: int, p, timeout: float = 30.0) -> None:
+    """Until the process runs its loop (its start-up imports PyBullet or loads numba kernels,
+    seconds on a busy machine): the vehicle answers its `state` query on the bus; the
+    autopilot sends its keepalive HEARTBEATs to the (absent) vehicle's HIL port."""
+    import socket
+
+    from landing_contract import bus
+    end = time.monotonic() + timeout
+    if module == "autopilot":
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", Ports(instance).hil))
+        s.settimeout(timeout)
+        try:
+            s.recvfrom(2048)
+        finally:
+            s.close()
+        return
+    session = bus.open_session(Ports(instance), "recorder")
+    try:
+        while time.monotonic() < end:
+            assert p.poll() is None, p.stderr.read()
+            if any(r.ok is not None for r in session.get(bus.control_key(instance, "state"), timeout=0.5)):
+                return
+            time.sleep(0.1)
+        raise AssertionError(f"{module} not up within {timeout} s")
+    finally:
+        session.close()
+
+
 @pytest.mark.parametrize("module", ["sitl.vehicle", "autopilot"])
 def test_a_stack_process_started_with_sigint_ignored_still_stops_on_it(module):
     """`gcs land` started in such a background passes SIGINT-ignored on to its stack's vehicle
@@ -154,8 +183,7 @@ def test_a_stack_process_started_with_sigint_ignored_still_stops_on_it(module):
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
-        time.sleep(2.5)                     # past its start-up (PyBullet, numba)
-        assert p.poll() is None, p.stderr.read()
+        wait_until_up(module, 46, p)
         os.killpg(p.pid, signal.SIGINT)
         _, err = p.communicate(timeout=2.5)
         assert p.returncode == 0, err
