@@ -202,9 +202,11 @@ def report(con: sqlite3.Connection, col_axis="controller.variant") -> str:
     every other axis: incline, speed, seed, ...) and per controller, and the totals."""
     have = {row[1] for row in con.execute("PRAGMA table_info(flights)")}
     v_col = "v_impact" if "v_impact" in have else "NULL"        # databases from before it
-    rows = [(json.loads(k), s, reason, J, v, column_of(json.loads(k), sc, col_axis))
-            for k, s, reason, J, v, sc in con.execute(
-                f"SELECT key, success, reason, J, {v_col}, scenario FROM flights WHERE error IS NULL")]
+    rows = []
+    for k, s, reason, J, v, sc in con.execute(
+            f"SELECT key, success, reason, J, {v_col}, scenario FROM flights WHERE error IS NULL"):
+        p = json.loads(k)
+        rows.append((p, s, reason, J, v, column_of(p, sc, col_axis)))
     if not rows:
         return "no flights recorded"
     cols = sorted({c for *_, c in rows})

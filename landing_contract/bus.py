@@ -203,22 +203,21 @@ class Publisher:
                 self._pubs[suffix].put(b"\n".join(pending))
                 pending.clear()
 
-    def close(self, t: float) -> bool:
-        """Flush, send the end-of-stream sample, wait until every recorder has it, undeclare.
-        Returns whether they all confirmed it (True with no recorder listening).
+    def close(self, t: float) -> None:
+        """Flush, send the end-of-stream sample, wait until every recorder has it (or
+        EOS_ACK_S), undeclare.
 
         A fixed pause before closing the session lost the end-of-stream of both processes of a
         flight on a busy machine (seen in CI; the log said `complete: false` with every sample
         in it): the session was closed with the sample still queued."""
         self.flush()
         self.put(f"{self.role}/eos", t, {"last_seq": dict(self.seq)})
-        confirmed = self._await_eos_ack()
+        self._await_eos_ack()
         for p in self._pubs.values():
             try:
                 p.undeclare()
             except Exception:
                 pass
-        return confirmed
 
     def _await_eos_ack(self, timeout: float = EOS_ACK_S, step: float = 0.2) -> bool:
         """Ask the recorders (their `eos_ack_key` queryable) until each lists this role. No
