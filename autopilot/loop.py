@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import math
 import select
+import sys
 import time
 
 import numpy as np
 
-from landing_contract import bus
+from landing_contract import bus, realtime
 from landing_contract.airframe import NOMINAL
 from landing_contract.hil import SensorSample
 from landing_contract.linalg import quat_to_matrix
@@ -68,8 +69,11 @@ class Autopilot:
         self.cycle_hist = {"flight": np.zeros(CYCLE_HIST_US, dtype=np.int64),
                            "contact": np.zeros(CYCLE_HIST_US, dtype=np.int64)}
         self.cycles = 0
-        self._period: list[float] = []
+        self._period: list[float] = []          # real time: wall periods between cycles [us]
+        self._period_sent = 0                  # of which already in a published histogram
         self.missed = 0
+        self.not_flown = 0                 # real time: samples superseded before a cycle
+        self.rt: realtime.Grant | None = None
         self._stats_next = 1.0
 
     def _switch_variant(self, name: str) -> None:
@@ -151,11 +155,19 @@ class Autopilot:
 
     def _publish_stats(self, t: float) -> None:
         """Wall-clock statistics (cumulative over the flight): loop period and cycle cost."""
-        per = np.array(self._period[-1000:]) if self._period else np.zeros(1)
+        new = self._period[self._period_sent:]
+        # the periods since the last stats as a sparse 10 µs histogram: summed over a log they
+        # give the flight's whole distribution (the percentiles are over the last 1000 periods)
+        bins, counts = np.unique(np.asarray(new, dtype=float) // 10, return_counts=True)
+        period_hist = {str(int(b) * 10): int(c) for b, c in zip(bins, counts)}
+        self._period = self._period[-1000:]
+        self._period_sent = len(self._period)
+        per = np.array(self._period) if self._period else np.zeros(1)
         stats = {
             "side": "autopilot", "sent": self.hil.link.frames_out, "received": self.hil.link.frames_in,
             "resent": self.hil.resent, "period_us_p50": float(np.percentile(per, 50)),
             "period_us_p99": float(np.percentile(per, 99)), "missed_deadlines": self.missed,
+            "not_flown": self.not_flown, "period_hist_us": period_hist, "realtime": self.rt.line() if self.rt else "lockstep",
             "cycles": int(self.cycles), "controller": self.controller.name,
             "cycle_us_p50": self._cycle_percentile(50), "cycle_us_p99": self._cycle_percentile(99)}
         for phase, h in self.cycle_hist.items():
@@ -167,38 +179,37 @@ class Autopilot:
     # -- scheduling ---------------------------------------------------------------------------
     def run(self) -> None:
         socks = [self.hil.link.sock, self.gcs.link.sock]
-        next_tick = time.monotonic()
-        last_tick = None
+        if not self.lockstep:
+            self.rt = realtime.acquire("autopilot")
+            print(self.rt.line(), file=sys.stderr, flush=True)
+        last_cycle = None
         while True:
+            ready, _, _ = select.select(socks, [], [], 0.05)
+            samples = self.hil.poll()          # before the GCS link: a reset precedes new commands
             if self.lockstep:
-                ready, _, _ = select.select(socks, [], [], 0.05)
-                for s in self.hil.poll():      # before the GCS link: a reset precedes new commands
+                for s in samples:
                     self.reset() if s is RESET else self.cycle(s)
                 self.gcs.poll()
                 if not ready:
                     self.pub.flush()          # idle (paused, or the peer is gone): send batches
             else:
-                delay = next_tick - time.monotonic()
-                if delay > 0:                 # wake for the GCS only: the HIL socket is read
-                    select.select(socks[1:], [], [], delay)   # at the tick (waiting on it too
-                    # spun the loop: a sample arrives between ticks and stays unread till then)
-                self.gcs.poll()
-                now = time.monotonic()
-                if now >= next_tick:
-                    if last_tick is not None:
-                        self._period.append((now - last_tick) * 1e6)
-                        if now - last_tick > 2 * DT:
+                # Real time: the vehicle's 1 kHz sensor stream is the clock, as an IMU's
+                # data-ready is a flight controller's: one cycle per sample, on its arrival.
+                if RESET in samples:
+                    self.reset()
+                    samples = samples[len(samples) - samples[::-1].index(RESET):]
+                if samples:
+                    now = time.monotonic()
+                    if last_cycle is not None:
+                        self._period.append((now - last_cycle) * 1e6)
+                        if now - last_cycle > 2 * DT:
                             self.missed += 1
-                    last_tick = now
-                    next_tick += DT
-                    if now - next_tick > 0.1:
-                        next_tick = now + DT
-                    samples = self.hil.poll()
-                    if RESET in samples:
-                        self.reset()
-                        samples = samples[samples.index(RESET) + 1:]
-                    if samples:
-                        self.cycle(samples[-1])
+                    last_cycle = now
+                    self.not_flown += len(samples) - 1     # superseded while we were late
+                    self.cycle(samples[-1])
+                elif not ready:
+                    last_cycle = None          # no stream (paused, between flights)
+                self.gcs.poll()
             self.gcs.tick_wall()
             self.hil.keepalive()
             self.hil.check(self.t)

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from landing_contract import bus, hil
+from landing_contract import bus, hil, realtime
 from landing_contract.liveness import PeerClock
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.mavudp import MavUdp
@@ -58,6 +58,8 @@ class Vehicle:
         self.peer = PeerClock()             # the autopilot's silence on the HIL link
         self.started = time.monotonic()
         self.paused = paused
+        self.rt: realtime.Grant | None = None
+        self.late_steps = 0
         self.episode = -1
         self.reset(scenario)
 
@@ -177,8 +179,11 @@ class Vehicle:
 
     def link_counts(self) -> dict:
         """What the wire did to this episode's datagrams."""
-        return {"actuator_lost": self.delay.lost, "actuator_duplicated": self.delay.duplicated,
-                **self.sensors.counts()}
+        counts = {"actuator_lost": self.delay.lost, "actuator_duplicated": self.delay.duplicated,
+                  **self.sensors.counts()}
+        if not self.lockstep:                    # wall-clock pacing: steps begun a period late
+            counts["late_steps"] = self.late_steps
+        return counts
 
     def _await_answers(self, now_us: int) -> None:
         """Lockstep: before stepping past now, hold every answer that is due by now.
@@ -238,7 +243,10 @@ class Vehicle:
 
     def run(self) -> None:
         last_hb = 0.0
-        next_wall = time.monotonic()
+        if not self.lockstep:
+            self.rt = realtime.acquire("vehicle")
+            print(self.rt.line(), file=sys.stderr, flush=True)
+        pace = realtime.Deadlines(DT)            # real time: absolute 1 ms deadlines
         while True:
             self._serve_requests()
             now = time.monotonic()
@@ -250,7 +258,7 @@ class Vehicle:
                     self._heartbeat()
                     last_hb = now
                 self.link.wait(0.01)
-                next_wall = time.monotonic()
+                pace.restart()
                 continue
             sample = self.model.sense()
             now_us = sample.t_us
@@ -275,12 +283,9 @@ class Vehicle:
             self.publish()
             self.judge_step()
             if not self.lockstep:
-                next_wall += DT
-                delay = next_wall - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                elif delay < -0.1:
-                    next_wall = time.monotonic()     # fell far behind: do not try to catch up
+                late = pace.wait()
+                if late > DT:
+                    self.late_steps += 1             # a step that started a period late
 
     def close(self) -> None:
         try:
