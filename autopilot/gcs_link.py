@@ -173,6 +173,8 @@ class GcsLink:
             ok, why = modes.arm(p[0] > 0.5, here)
             if ok and p[0] > 0.5 and self.on_arm is not None:
                 self.on_arm()
+            elif ok and p[0] <= 0.5 and self.on_disarm is not None:
+                self.on_disarm()
         elif cmd == d.MAV_CMD_NAV_TAKEOFF:
             alt = p[6] - HOME_ALT if p[6] > 100 else p[6]     # AMSL (QGC) or relative
             ok, why = modes.takeoff(here, alt if alt == alt and alt > 0 else 2.5)
@@ -207,6 +209,7 @@ class GcsLink:
         self._ack(cmd, ok, addr, why)
 
     on_arm: Callable[[], None] | None = None
+    on_disarm: Callable[[], None] | None = None
 
     # mission protocol (upload: MISSION_COUNT -> REQUEST_INT* -> ITEM_INT* -> ACK)
     def _on_mission_count(self, m, addr) -> None:

@@ -60,6 +60,7 @@ class Autopilot:
         self.params = ParamTable(sorted(REGISTRY), lambda: self.controller, self._switch_variant)
         self.gcs = GcsLink(ports, self.modes, self.params)
         self.gcs.on_arm = self._on_arm
+        self.gcs.on_disarm = self._on_disarm
         self.session = bus.open_session(ports, "autopilot")
         self.pub = bus.Publisher(self.session, ports.instance, "autopilot")
         self.t = 0.0
@@ -82,11 +83,17 @@ class Autopilot:
     def _on_arm(self) -> None:
         self.controller.reset()
 
+    def _on_disarm(self) -> None:
+        # a flight ends at disarm (as PX4's logger stops): its telemetry is all out
+        self.pub.end_of_stream(self.t)
+
     def reset(self) -> None:
         """The simulation was reset: forget the flight (disarmed, no mission, new controller state)."""
         self.modes = Modes()
         self.gcs.modes = self.modes
         self.controller.reset()
+        self.gcs.state = {}                  # the new world's first sample brings it
+        self.pub.restart()
         self.t, self.t_us_last = 0.0, -1
         self._answers.clear()
 

@@ -8,7 +8,9 @@
 
 Every flight is the scenario with one combination of axis values (the seed stays the
 scenario's unless `seed` is an axis, so every controller meets the same plant draw). Flights
-run in parallel, one lockstep stack per worker process, each on its own instance's ports.
+run in parallel, one lockstep stack per worker process, each on its own instance's ports; a
+worker keeps its stack across its flights and resets it over the bus for each (a fresh stack
+only after one failed).
 Results go to an SQLite database (embedded, queryable); a campaign that is run again skips the
 flights already in it, so an interrupted campaign resumes where it stopped.
 """
@@ -92,35 +94,67 @@ def expand(scenario: dict, where: str = "campaign") -> list[tuple[dict, dict]]:
 ATTEMPTS = 2
 
 
-def _fly(point: dict, scenario: dict, log_dir: str, instances) -> dict:
+_worker_stack = None          # this worker process's lockstep stack, kept across its flights
+
+
+def _stack_of_worker(instances):
+    """The worker's stack: started (paused) at its first flight on an instance it then keeps,
+    started again if it died; stopped when the worker exits."""
+    global _worker_stack
+    from multiprocessing import util
+
+    from sitl.stack import Stack
+
+    st = _worker_stack
+    if st is not None and st.dead() is None:
+        return st
+    if st is not None:
+        st.stop()
+        inst = st.instance
+    else:
+        inst = instances.get()
+    st = _worker_stack = Stack(inst, "lockstep", paused=True, quiet=True)
+    st.start()
+    util.Finalize(st, st.stop, exitpriority=10)
+    return st
+
+
+def _fly(point: dict, scenario: dict, log_dir: str, instances, keep_stack: bool = True) -> dict:
     from gcs.flight import Flight, FlightError
 
-    inst = instances.get()
     first_error = None
-    try:
-        name = "-".join(f"{k.split('.')[-1]}{v}" for k, v in point.items()) + ".mcap"
-        for attempt in range(ATTEMPTS):
+    name = "-".join(f"{k.split('.')[-1]}{v}" for k, v in point.items()) + ".mcap"
+    for attempt in range(ATTEMPTS):
+        try:
+            # a failed attempt stops the stack: the next one is flown on a fresh stack
+            if keep_stack:
+                flight = Flight(scenario, log_dir=log_dir, log_name=name, verbose=False,
+                                stack=_stack_of_worker(instances))
+            else:                           # a stack of its own, started and stopped
+                inst = instances.get()
+                flight = Flight(scenario, instance=inst, log_dir=log_dir, log_name=name, verbose=False)
             try:
-                r = Flight(scenario, instance=inst, log_dir=log_dir, log_name=name, verbose=False).run()
-            except (FlightError, RuntimeError, OSError) as e:
-                if attempt + 1 < ATTEMPTS:
-                    first_error = str(e)
-                    continue
-                return {"success": 0, "reason": "error", "J": None, "error": str(e),
-                        "retried": first_error}
-            o = r.outcome
-            v = None if o.v_impact is None else float(np.linalg.norm(o.v_impact))
-            return {"success": int(o.success), "reason": o.reason, "t_impact": o.t_impact,
-                    "t_stab": o.t_stab, "drift": o.drift, "J": r.J, "log": str(r.log),
-                    "wall_s": r.wall_s, "sim_s": r.sim_s, "error": None, "v_impact": v,
+                r = flight.run()
+            finally:
+                if not keep_stack:
+                    instances.put(inst)
+        except (FlightError, RuntimeError, OSError) as e:
+            if attempt + 1 < ATTEMPTS:
+                first_error = str(e)
+                continue
+            return {"success": 0, "reason": "error", "J": None, "error": str(e),
                     "retried": first_error}
-    finally:
-        instances.put(inst)
+        o = r.outcome
+        v = None if o.v_impact is None else float(np.linalg.norm(o.v_impact))
+        return {"success": int(o.success), "reason": o.reason, "t_impact": o.t_impact,
+                "t_stab": o.t_stab, "drift": o.drift, "J": r.J, "log": str(r.log),
+                "wall_s": r.wall_s, "sim_s": r.sim_s, "error": None, "v_impact": v,
+                "retried": first_error}
 
 
 class Campaign:
     def __init__(self, path: str | Path, db: str | Path | None = None, workers: int | None = None,
-                 log_dir: str | Path = "logs"):
+                 log_dir: str | Path = "logs", keep_stacks: bool = True):
         self.path = Path(path)
         self.scenario = load(self.path)
         self.flights = expand(self.scenario, str(self.path))
@@ -128,6 +162,7 @@ class Campaign:
         self.db_path = Path(db) if db else Path(log_dir) / "campaigns" / f"{name}.sqlite"
         self.log_dir = Path(log_dir) / "campaigns" / name
         self.workers = workers or int(self.scenario.get("campaign", {}).get("workers", 2))
+        self.keep_stacks = keep_stacks
 
     def connect(self) -> sqlite3.Connection:
         self.db_path.parent.mkdir(parents=True, exist_ok=True)
@@ -160,7 +195,8 @@ class Campaign:
         try:
             t0 = time.monotonic()
             with ProcessPoolExecutor(self.workers, mp_context=ctx) as pool:
-                futs = {pool.submit(_fly, p, s, str(self.log_dir), instances): (p, s) for p, s in todo}
+                futs = {pool.submit(_fly, p, s, str(self.log_dir), instances, self.keep_stacks): (p, s)
+                        for p, s in todo}
                 for n, fut in enumerate(as_completed(futs), 1):
                     p, s = futs[fut]
                     r = fut.result()

@@ -93,8 +93,15 @@ def mission_items(scenario: dict, world: dict, af: Airframe) -> list[tuple]:
 
 class Flight:
     def __init__(self, scenario: dict, connect: bool = False, instance: int | None = None,
-                 log_dir: str | Path = "logs", log_name: str | None = None, verbose: bool = True):
+                 log_dir: str | Path = "logs", log_name: str | None = None, verbose: bool = True,
+                 stack=None):
+        """`stack`: a lockstep stack (sitl.stack.Stack, started paused) that the flight uses and
+        leaves running, reset over the bus (a campaign worker's); else the flight starts its own,
+        or, with `connect`, flies the running `sitl up`'s."""
         self.scenario, self.connect, self.verbose = scenario, connect, verbose
+        self.kept = stack
+        if stack is not None:
+            instance = stack.instance
         self.instance = instance if instance is not None else (0 if connect else free_instance())
         self.ports = Ports(self.instance)
         stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -153,14 +160,17 @@ class Flight:
     def run(self) -> FlightResult:
         sc = self.scenario
         try:
-            if not self.connect:
+            if self.kept is not None:
+                self.stack = self.kept
+                self._check_alive()
+            elif not self.connect:
                 from sitl.stack import Stack
                 self.stack = Stack(self.instance, "lockstep", sc["controller"]["variant"], paused=True, quiet=True)
                 self.stack.start()
             self.rec = Recorder(self.ports, self.log_path)
             self.log_path = self.rec.path     # taken meanwhile by another flight: the next name
             self._wait_bus()
-            if self.connect:
+            if self.connect or self.kept is not None:
                 self._query("pause")
             reply = self._query("reset", sc)
             world, self.episode = reply["world"], reply["episode"]
@@ -247,13 +257,19 @@ class Flight:
             self.stack = None
 
     def _finish(self, result: FlightResult) -> None:
+        if self.kept is not None:
+            # the stack stays: the vehicle paused at the episode's end and sent its end of
+            # stream; the autopilot sends its own at disarm
+            self.stack = None
+            self.gs.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+            self.rec.wait_eos(("vehicle", "autopilot"), 3.0, since=result.sim_s - 0.1)
         self._stop_stack()
         if self.connect:
             try:
                 self.gs.command(d.MAV_CMD_COMPONENT_ARM_DISARM, 0)
             except LinkError:
                 pass
-        if not self.connect:
+        elif self.kept is None:
             self.rec.wait_eos(("vehicle", "autopilot"), 3.0)
         result.integrity = self.rec.integrity()
         self._close_log({"outcome": result.outcome.to_dict(), "J": result.J,

@@ -10,6 +10,7 @@ finished, also on errors and Ctrl-C, so a log that was being written is never lo
 from __future__ import annotations
 
 import json
+import math
 import threading
 import time
 from pathlib import Path
@@ -67,6 +68,7 @@ class Recorder:
         self.last_seq: dict[str, int] = {}
         self.gaps: dict[str, int] = {}
         self.eos: dict[str, dict] = {}
+        self.eos_t: dict[str, float] = {}
         self.t_latest = 0.0
         self.events: list[dict] = []
         self.host = host_info()          # here, not at close: a dead stack's stop stays quick
@@ -116,9 +118,11 @@ class Recorder:
             if self.closed:
                 return
             last = self.last_seq.get(suffix, seq - 1)      # a stream may be joined mid-way
+            if seq <= last:                                # or restarted (a new episode)
+                last = seq - 1
             if seq > last + 1:
                 self.gaps[suffix] = self.gaps.get(suffix, 0) + (seq - last - 1)
-            self.last_seq[suffix] = max(last, seq)
+            self.last_seq[suffix] = seq
             self.count[suffix] = self.count.get(suffix, 0) + 1
             self.t_latest = t
             ns = int(round(t * 1e9))
@@ -126,6 +130,7 @@ class Recorder:
                                sequence=seq & 0xFFFFFFFF)
             if suffix.endswith("/eos"):
                 self.eos[suffix.split("/")[0]] = sample["last_seq"]
+                self.eos_t[suffix.split("/")[0]] = t
             if suffix == "vehicle/episode":
                 self.events.append(sample)
                 self._event_cv.notify_all()
@@ -158,12 +163,13 @@ class Recorder:
                     return e
         return None
 
-    def wait_eos(self, roles: tuple[str, ...], timeout: float) -> bool:
-        """Wait until every role's end-of-stream arrived and its last samples are in."""
+    def wait_eos(self, roles: tuple[str, ...], timeout: float, since: float = -math.inf) -> bool:
+        """Wait until every role's end-of-stream (stamped at `since` or later) arrived and its
+        last samples are in."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             with self._lock:
-                if all(r in self.eos for r in roles) and all(
+                if all(self.eos_t.get(r, -math.inf) >= since for r in roles) and all(
                         self.last_seq.get(k, -1) >= n for r in roles for k, n in self.eos[r].items()):
                     return True
             time.sleep(0.02)

@@ -203,6 +203,19 @@ class Publisher:
                 self._pubs[suffix].put(b"\n".join(pending))
                 pending.clear()
 
+    def end_of_stream(self, t: float) -> None:
+        """Flush, then the end-of-stream sample: everything this process published for the
+        flight is out (at a lockstep episode's end, at disarm, and at close)."""
+        self.flush()
+        self.put(f"{self.role}/eos", t, {"last_seq": {k: n for k, n in self.seq.items() if n >= 0}})
+
+    def restart(self) -> None:
+        """A new episode: flush, and number every key from 0 again, so that an episode's log is
+        the same whatever the process published before it (a campaign worker's kept stack)."""
+        self.flush()
+        for k in self.seq:
+            self.seq[k] = -1
+
     def close(self, t: float) -> None:
         """Flush, send the end-of-stream sample, wait until every recorder has it (or
         EOS_ACK_S), undeclare.
@@ -210,8 +223,7 @@ class Publisher:
         A fixed pause before closing the session lost the end-of-stream of both processes of a
         flight on a busy machine (seen in CI; the log said `complete: false` with every sample
         in it): the session was closed with the sample still queued."""
-        self.flush()
-        self.put(f"{self.role}/eos", t, {"last_seq": dict(self.seq)})
+        self.end_of_stream(t)
         self._await_eos_ack()
         for p in self._pubs.values():
             try:

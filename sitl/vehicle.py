@@ -118,6 +118,7 @@ class Vehicle:
         self._outstanding: dict[int, tuple[bytes, int]] = {}
         self._delivered_at: dict[int, int] = {}                # sample t_us -> its delivery [us]
         self.judge = Judge(Rules.from_episode(scenario["episode"]))
+        self.pub.restart()
         self.t = 0.0
         self.command = np.zeros(4)
         self.armed = False
@@ -165,6 +166,7 @@ class Vehicle:
                 "link": self.link_counts()})
             if self.lockstep:
                 self.paused = True
+                self.pub.end_of_stream(self.t)     # the episode's samples are all out
 
     # -- the link -----------------------------------------------------------------------------
     def _receive(self) -> list:
