@@ -5,10 +5,25 @@ up (x north, y west), body FLU with its origin at the nominal CoM (the airframe'
 centre, `Airframe.rotor_positions()`), legs `Airframe.leg_positions()` below the rotors.
 
 Solver (§3.1.1, Table 1): fixed 1 ms step, Dantzig LCP (`CONSTRAINT_SOLVER_LCP_DANTZIG`),
-2000 iterations, ERP 0.1, split impulse. Bullet applies split impulse only to maximal-coordinate
-rigid bodies (btRigidBody), not to btMultiBody, so the vehicle is created with
-`useMaximalCoordinates=True`: one rigid body with a compound collision shape (centre box, the
-"+" arms and four foot spheres) so that every solver setting configured here really acts on it.
+2000 iterations. Three engine facts (pybullet 3.2.7) decide the rest:
+
+- Bullet's rigid-body contact path, where each contact's first friction direction is its slip
+  direction (so the Dantzig friction box |λ_1|, |λ_2| ≤ μλ_n is the isotropic Coulomb limit of
+  a sliding contact), takes a contact only when both bodies are btRigidBody. `createMultiBody`
+  makes a btMultiBody unless told otherwise, even of a static box, and a contact with one goes
+  through the multibody path: fixed friction axes (√2 μ on the diagonal), no split impulse.
+  So the vehicle, the platform and the ground are all `useMaximalCoordinates=True`: the vehicle
+  one rigid body with a compound shape (centre box, "+" arms, four foot spheres), the others
+  static.
+- Dantzig pivoting needs a definite MLCP matrix. Four feet on a plane give 12 rows of rank 6;
+  without regularisation it fails and Bullet silently solves the step with its sequential-
+  impulse fallback instead. A global CFM of 1e-6 (adding 1e-3 to diagonal entries of ~1–10
+  kg⁻¹) makes the problem definite, and Dantzig solves every contact step.
+- Split impulse is off: Bullet solves its position pass as a second MLCP, on which Dantzig
+  fails, so with split impulse every step falls back. Without it the position correction
+  ERP·depth/dt is part of the velocity target and leaves the contact as rebound speed, so the
+  contact ERP is 0.01 rather than Table 1's 0.1: the rebound stays within 0.01 of e_res up to
+  6 m/s, and a penetration is recovered with a 0.1 s time constant.
 
 PyBullet reports a body's pose at its inertial frame (the true CoM, principal axes); the world
 converts to the airframe's geometric frame for everything it publishes.
@@ -30,6 +45,9 @@ SURFACES = {
     "high": {"mu_s": 0.85, "mu_k": 0.60, "e_res": 0.20},
     "low": {"mu_s": 0.30, "mu_k": 0.21, "e_res": 0.27},
 }
+GLOBAL_CFM = 1e-6       # regularises the four-foot MLCP so that Dantzig solves it (see above)
+CONTACT_ERP = 0.01      # position correction per step, kept out of the rebound (see above)
+SOLVER_RESIDUAL = 1e-10  # should the fallback still run, it iterates to this squared residual
 
 
 @dataclass
@@ -72,14 +90,14 @@ class World:
         pb.setGravity(0, 0, -GRAVITY, physicsClientId=c)
         pb.setPhysicsEngineParameter(
             fixedTimeStep=self.dt, numSubSteps=0, numSolverIterations=2000,
-            constraintSolverType=pb.CONSTRAINT_SOLVER_LCP_DANTZIG, useSplitImpulse=1,
-            splitImpulsePenetrationThreshold=-0.02, erp=0.1, contactERP=0.1, frictionERP=0.1,
+            constraintSolverType=pb.CONSTRAINT_SOLVER_LCP_DANTZIG, globalCFM=GLOBAL_CFM, useSplitImpulse=0,
+            erp=0.1, contactERP=CONTACT_ERP, frictionERP=0.1, solverResidualThreshold=SOLVER_RESIDUAL,
             deterministicOverlappingPairs=1, physicsClientId=c)
         surf = SURFACES[self.cfg["friction"]]
         self.surface = surf
         # ground plane, z = 0
         gshape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
-        self.ground = pb.createMultiBody(0, gshape, physicsClientId=c)
+        self.ground = pb.createMultiBody(0, gshape, useMaximalCoordinates=True, physicsClientId=c)
         pb.changeDynamics(self.ground, -1, lateralFriction=1.0, restitution=0.1, physicsClientId=c)
         # the inclined, finite platform: a box pitched by alpha about world y; its surface
         # rises towards -x, so the downhill direction is +x
@@ -90,7 +108,8 @@ class World:
         self.platform_q = pb.getQuaternionFromEuler([0.0, a, 0.0])
         self.platform_center = np.array([self.cfg["platform_x"], 0.0, platform_center_height(self.cfg)])
         self.platform = pb.createMultiBody(0, pshape, basePosition=self.platform_center.tolist(),
-                                           baseOrientation=self.platform_q, physicsClientId=c)
+                                           baseOrientation=self.platform_q, useMaximalCoordinates=True,
+                                           physicsClientId=c)
         self.platform_R = rot(self.platform_q)
         self.normal = self.platform_R[:, 2].copy()
         self.top_center = self.platform_center + self.normal * PLATFORM_THICKNESS / 2
