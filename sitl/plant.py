@@ -230,39 +230,41 @@ class VehicleModel:
     def _apply_lugre(self, s: State) -> None:
         """Eq. 4 sets the friction bound of the next LCP solve.
 
-        The bristles ζ_i of each foot on the platform integrate its slip velocity (from the
-        last solve) exactly, and Eq. 4 gives the friction per unit normal force,
-        μ_LuGre = |σ0 ζ + σ1 ζ̇ + σ2 v|. That coefficient, averaged over the touching feet, is
-        the Coulomb bound Bullet's Dantzig LCP enforces in the next step, so the tangential
-        force is resolved implicitly together with the normal force (impacts included), and
-        friction is counted once: Bullet supplies the direction and the sticking force, LuGre
-        the limit. Sticking builds bristle deflection until μ_LuGre carries the load
-        (presliding); slipping lowers it along the Stribeck curve to μ_k. Applying the LuGre
-        force explicitly instead is unstable here: the bristle stiffness σ0 λ_n (~30 kN/m per
-        foot under reverse thrust) against a foot's effective mass is beyond what a 1 ms
-        explicit coupling can carry, and an impact's one-step normal impulse would turn into
-        a tangential kick on the next step.
+        A foot is loaded when the last solve pressed it onto the platform (λ_n,i > 0); Bullet
+        also lists touching feet it gave no force and feet still inside the contact margin
+        after a rebound, and those carry no friction. The bristles ζ_i of each loaded foot
+        integrate its slip velocity (from the last solve) exactly; an unloaded foot's bristle
+        relaxes to 0 (`LuGre.step` with λ_n = 0), so it meets the surface again with a fresh
+        bristle. Eq. 4 gives each loaded foot's friction λ_t,i = λ_n,i |σ0 ζ + σ1 ζ̇ + σ2 v|.
+        Bullet takes one friction coefficient per body pair, not per foot, so the bound of
+        the next solve is the load-weighted coefficient μ = Σ λ_t,i / Σ λ_n,i: with the last
+        solve's load distribution the LCP's total friction limit is the sum of the feet's own
+        Eq. 4 limits. The Dantzig LCP resolves the tangential force implicitly together with
+        the normal force (impacts included), so friction is counted once: Bullet supplies the
+        direction and the sticking force, LuGre the limit. Sticking builds bristle deflection
+        until μ carries the load (presliding); slipping lowers it along the Stribeck curve
+        to μ_k. Applying the LuGre force explicitly instead is unstable here: the bristle
+        stiffness σ0 λ_n (~30 kN/m per foot under reverse thrust) against a foot's effective
+        mass is beyond what a 1 ms explicit coupling can carry, and an impact's one-step
+        normal impulse would turn into a tangential kick on the next step.
         """
-        c = s.contacts
-        legs = [i for i in range(4) if c.on_platform >> i & 1]
+        f_n = s.contacts.f_platform                        # λ_n,i of the last solve [N]
         w_world = s.R @ s.w
         feet = s.p + self._legs_b @ s.R.T
         v_t = np.zeros((4, 2))
-        f_n = np.zeros(4)
         for i in range(4):
             v_cp = s.v + cross3(w_world, feet[i] - s.p)
             v_t[i, 0], v_t[i, 1] = v_cp @ self._t1, v_cp @ self._t2
-        for i in legs:
-            f_n[i] = 1.0                                   # per unit normal force
-        if not legs:                                       # airborne: bristles relax; the next
-            self.lugre.step(v_t, f_n, self.dt)             # touch meets a fresh bristle (σ1 ζ̇ = σ1 v)
-            speed = float(np.max(np.hypot(v_t[:, 0], v_t[:, 1])))
-            mu = min(self._mu_cap(speed), self.lugre.p.sigma1 * speed + self.lugre.p.sigma2 * speed)
-        else:
-            f_t = self.lugre.step(v_t, f_n, self.dt)
-            mus = [math.hypot(f_t[i, 0], f_t[i, 1]) for i in legs]
-            speed = max(math.hypot(v_t[i, 0], v_t[i, 1]) for i in legs)
-            mu = min(sum(mus) / len(mus), self._mu_cap(speed))
+        f_t = self.lugre.step(v_t, f_n, self.dt)           # unloaded feet: ζ_i = 0, no force
+        loaded = [i for i in range(4) if f_n[i] > 0.0]
+        if loaded:
+            load = sum(float(f_n[i]) for i in loaded)
+            mu = sum(math.hypot(f_t[i, 0], f_t[i, 1]) for i in loaded) / load
+            speed = max(math.hypot(v_t[i, 0], v_t[i, 1]) for i in loaded)
+            mu = min(mu, self._mu_cap(speed))
+        else:                                              # nothing loaded: the next touch meets
+            speed = float(np.max(np.hypot(v_t[:, 0], v_t[:, 1])))   # a fresh bristle, ζ = 0,
+            mu = min(self._mu_cap(speed), (self.lugre.p.sigma1 + self.lugre.p.sigma2) * speed)
         self.mu_lugre = mu
         pb.changeDynamics(self.world.body, -1, lateralFriction=mu, physicsClientId=self.world.cid)
 

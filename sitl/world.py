@@ -67,7 +67,8 @@ class Plant:
 @dataclass
 class Contacts:
     f_n: np.ndarray              # normal force on each leg, from whatever it stands on [N]
-    on_platform: int             # bitmask of legs touching the platform
+    f_platform: np.ndarray       # the part of f_n the platform carries [N]
+    on_platform: int             # bitmask of legs with a platform contact in Bullet's list
     on_ground: bool              # anything touches the ground plane
     body_contact: bool           # the airframe (not a foot) touches something
 
@@ -180,6 +181,7 @@ class World:
 
     def contacts(self, R: np.ndarray, p: np.ndarray) -> Contacts:
         f_n = np.zeros(4)
+        f_platform = np.zeros(4)
         on_platform = 0
         on_ground = False
         body_contact = False
@@ -198,7 +200,8 @@ class World:
             f_n[i] += fn
             if other == self.platform:
                 on_platform |= 1 << i
-        return Contacts(f_n, on_platform, on_ground, body_contact)
+                f_platform[i] += fn
+        return Contacts(f_n, f_platform, on_platform, on_ground, body_contact)
 
     # -- stepping -----------------------------------------------------------------------------
     def apply_rotor_wrench(self, thrust: np.ndarray, yaw_torque: np.ndarray, R: np.ndarray,

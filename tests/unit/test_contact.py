@@ -1,6 +1,6 @@
 """Contact in the PyBullet world against the laws it must follow: Newton's restitution law
 across impact speeds, bounded penetration, the Dantzig LCP actually solving the contacts,
-isotropic Coulomb/LuGre friction."""
+isotropic Coulomb/LuGre friction, and LuGre bristles on loaded feet only (Eq. 4)."""
 import math
 
 import numpy as np
@@ -151,3 +151,56 @@ def test_friction_following_the_slip_does_not_chatter(friction):
     assert np.all(np.diff(along[:stop]) < 0.0)                     # never speeds up
     assert np.abs(across).max() < 1e-3 * along[0]                  # never leaves its line
     assert np.abs(along[stop + 10:]).max() < 1e-4                  # at rest after the stop
+
+
+# -- LuGre on loaded feet --------------------------------------------------------------------
+def _drop(incline: float, friction: str, v_in: float, steps: int = 2000):
+    """Unpowered vertical drop from just above the platform with LuGre on: per step, the
+    position, the platform normal force per foot and the bristle states."""
+    m = model(incline=incline, friction=friction, lugre=True)
+    w = m.world
+    w.set_pose(w.top_center + w.normal * (FOOT_DEPTH + 0.002), w.platform_R, np.array([0.0, 0.0, -v_in]))
+    m.state = m._snapshot(0.0, None)
+    rows = []
+    for _ in range(steps):
+        m.step(np.zeros(4), False)
+        rows.append((m.state.p.copy(), m.state.contacts.f_platform.copy(), m.lugre.bristle.copy(),
+                     m.state.contacts.on_platform))
+    t1 = w.platform_R[:, 0]
+    m.close()
+    return rows, t1
+
+
+@pytest.mark.parametrize("incline, friction, v_in", [(32.0, "high", 0.5), (13.0, "low", 0.5)])
+def test_unpowered_drop_stops_and_then_moves_less_than_the_presliding_distance(incline, friction, v_in):
+    """Both inclines lie between atan μ_k and atan μ_s, where a slide at the kinetic limit
+    never stops. Bristles that integrated while the feet were off the surface landed the
+    vehicle on that limit (0.30 m and 0.34 m/s after 1.5 s at 32°); bristles that start
+    afresh at each touchdown hold it, and after the touchdown it moves less than the largest
+    bristle deflection μ_s/σ0 (0.17 mm high, 0.12 mm low). (Faster drops can still slide:
+    the rebound's flight gives the vehicle a downhill slip that a light re-touch may not
+    bring below the Stribeck velocity.)"""
+    p = LuGreParams.for_surface(friction)
+    assert math.atan(p.mu_k) < math.radians(incline) < math.atan(p.mu_s)
+    rows, t1 = _drop(incline, friction, v_in)
+    x = np.array([r[0] @ t1 for r in rows])
+    first = next(k for k, r in enumerate(rows) if r[3])
+    assert abs(x[-1] - x[first]) < 0.01                             # the landing slide, mm
+    assert np.ptp(x[500:]) < p.mu_s / p.sigma0                      # then presliding only
+
+
+def test_only_feet_that_carry_load_have_bristle_deflection():
+    """Bullet lists feet it gave no force (resting feet out of the load path, feet inside the
+    contact margin after a rebound): their bristles stay relaxed; loaded feet stay within the
+    model's bound |ζ| ≤ μ_s/σ0."""
+    p = LuGreParams.for_surface("high")
+    rows, _ = _drop(20.0, "high", 1.0, steps=800)
+    listed_unloaded = 0
+    for _, f_n, z, listed in rows:           # each step's bristles come from its own solve
+        norms = np.linalg.norm(z, axis=1)
+        for i in range(4):
+            if f_n[i] <= 0.0:
+                assert norms[i] == 0.0
+                listed_unloaded += bool(listed >> i & 1)
+        assert np.all(norms <= p.mu_s / p.sigma0 * (1 + 1e-9))
+    assert listed_unloaded > 0                   # the case the rule is for did occur
