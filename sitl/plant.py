@@ -11,7 +11,7 @@ so users can ablate the plant as well as the controller:
 | bemt, flapping, drag, gyroscopic | `aero.RotorAero` (App. B.2, A12–A14) | Eq. 2 thrust, k_τΩ² yaw |
 | ground_effect | `ground_effect` (A15), batched ray casts | no ground effect |
 | lugre | `lugre.LuGre` (Eq. 4) | Bullet's Coulomb friction at μ_s |
-| imu | `sensors.Imu` (noise, bias walk, low-pass, 2 ms delay) | ideal IMU |
+| imu | `sensors.Imu` (noise, bias walk, ±16 g / ±2000 °/s range, 16 bits, low-pass, 2 ms delay) | ideal IMU |
 | estimator_noise | `sensors.EstimatorNoise` + 2 ms delay (§3.1.1) | true state |
 | compliant_contact | surface k, d as Bullet contact stiffness/damping | rigid LCP contact with e_res |
 
@@ -137,7 +137,8 @@ class VehicleModel:
         self.ge = params_of(pc, "ground_effect", enabled=eff["ground_effect"])
         imu = params_of(pc, "imu")
         self.imu = Imu(imu if eff["imu"] else
-                       dataclasses.replace(imu, noise=False, bias=False, lpf=False, delayed=False), rng[2])
+                       dataclasses.replace(imu, noise=False, bias=False, lpf=False, delayed=False,
+                                           saturate=False, quantize=False), rng[2])
         self.estimator = EstimatorNoise(params_of(pc, "estimator", noise=eff["estimator_noise"]), rng[3])
         self.est_delay = DelayLine(ESTIMATOR_DELAY if eff["estimator_noise"] else 0.0)
         self.switches = LimitSwitches()

@@ -1,8 +1,9 @@
 """Sensor models (§3.1.1, Table 1, §2.3.2): IMU, estimator-output noise, leg limit switches.
 
-IMU path, per axis: truth + white noise + random-walk bias → first-order low-pass → 2 ms
-transport delay (ring buffer). Estimator outputs (what the paper's EKF stream would carry)
-get zero-mean Gaussian noise; attitude noise is a small random rotation.
+IMU path, per axis: truth + white noise + random-walk bias → saturation at the full-scale
+range → first-order low-pass → quantisation to the output resolution → 2 ms transport delay
+(ring buffer). Estimator outputs (what the paper's EKF stream would carry) get zero-mean
+Gaussian noise; attitude noise is a small random rotation.
 """
 from __future__ import annotations
 
@@ -24,10 +25,19 @@ class ImuParams:
     # stage, a typical MEMS DLPF setting at 1 kHz output rate (chosen).
     lpf_hz: float = 100.0
     delay: float = 2e-3               # transport delay [s] (§3.1.1), rounded to whole steps
+    # Range and resolution: not given. ±16 g and ±2000 °/s at 16 bits are the usual full-scale
+    # settings of flight-controller IMUs (ICM-42688-P; BMI088's gyroscope). An axis beyond its
+    # range reads the range (the converter saturates ahead of the digital low-pass), and the
+    # output holds whole LSBs of 2·range/2^bits (2048 LSB/g, 16.4 LSB per °/s).
+    acc_range: float = 16.0 * 9.80665           # [m/s²]
+    gyro_range: float = math.radians(2000.0)    # [rad/s]
+    bits: int = 16
     noise: bool = True                # switches
     bias: bool = True
     lpf: bool = True
     delayed: bool = True
+    saturate: bool = True
+    quantize: bool = True
 
 
 class Imu:
@@ -38,6 +48,8 @@ class Imu:
         self._rng = rng if rng is not None else np.random.default_rng(0)
         self._sigma = np.array([self.p.acc_sigma] * 3 + [self.p.gyro_sigma] * 3)
         self._walk = np.array([self.p.acc_bias_walk] * 3 + [self.p.gyro_bias_walk] * 3)
+        self._range = np.array([self.p.acc_range] * 3 + [self.p.gyro_range] * 3)
+        self._lsb = 2.0 * self._range / 2.0 ** self.p.bits
         self._dt = None
         self.reset()
 
@@ -46,12 +58,19 @@ class Imu:
         self._y = None                   # filter state, initialised on the first sample
         self._ring = None
         self._dt = None
+        self.acc_clipped = 0             # samples with an accelerometer axis beyond its range
+        self.gyro_clipped = 0            # samples with a gyroscope axis beyond its range
+
+    def counts(self) -> dict:
+        """Samples clipped at the full-scale range since the last reset."""
+        return {"acc_clipped": self.acc_clipped, "gyro_clipped": self.gyro_clipped}
 
     def _configure(self, dt: float, x: np.ndarray) -> None:
         self._dt = dt
         self._alpha = -math.expm1(-2.0 * math.pi * self.p.lpf_hz * dt) if self.p.lpf else 1.0
         n = int(round(self.p.delay / dt)) if self.p.delayed else 0
-        self._ring = np.tile(x, (n, 1)) if n else None
+        x0 = np.round(x / self._lsb) * self._lsb if self.p.quantize else x
+        self._ring = np.tile(x0, (n, 1)) if n else None
         self._ring_i = 0
         self._y = x.copy()
 
@@ -70,18 +89,26 @@ class Imu:
                 x += self.bias
             if p.noise:
                 x += self._sigma * n[:6]
+        if p.saturate:
+            r = self._range
+            over = np.abs(x) > r
+            if over.any():
+                self.acc_clipped += bool(over[:3].any())
+                self.gyro_clipped += bool(over[3:].any())
+                np.clip(x, -r, r, out=x)
         if dt != self._dt:
             self._configure(dt, x)
         y = self._y
         y += self._alpha * (x - y)                       # exact first-order ZOH low-pass
+        reading = np.round(y / self._lsb) * self._lsb if p.quantize else y.copy()
         ring = self._ring
         if ring is not None:
             i = self._ring_i
             out = ring[i].copy()
-            ring[i] = y
+            ring[i] = reading
             self._ring_i = (i + 1) % len(ring)
         else:
-            out = y.copy()
+            out = reading
         return out[:3], out[3:]
 
 

@@ -160,7 +160,7 @@ class Vehicle:
             self.pub.flush()
             self.pub.put("vehicle/episode", self.t, {
                 "event": "end", "episode": self.episode, "info": o.to_dict(),
-                "link": self.link_counts()})
+                "link": self.link_counts(), "imu": self.model.imu.counts()})
             if self.lockstep:
                 self.paused = True
 

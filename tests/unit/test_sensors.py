@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from sitl.sensors import (EstimatorNoise, EstimatorNoiseParams, Imu, ImuParams, LimitSwitches)
 
@@ -35,7 +36,8 @@ def test_switch_does_not_chatter_inside_the_hysteresis_band():
 
 
 def _quiet(**kw):
-    return ImuParams(**{"noise": False, "bias": False, **kw})
+    """An IMU with only the stage under test (and those named) switched on."""
+    return ImuParams(**{"noise": False, "bias": False, "quantize": False, **kw})
 
 
 def test_imu_transport_delay_is_exactly_2_ms():
@@ -71,6 +73,74 @@ def test_imu_white_noise_and_bias_walk_have_the_table_1_sizes():
     steps = np.diff(np.array(bias), axis=0)
     assert steps[:, :3].std() == pytest.approx(p.acc_bias_walk * math.sqrt(dt), rel=0.03)
     assert steps[:, 3:].std() == pytest.approx(p.gyro_bias_walk * math.sqrt(dt), rel=0.03)
+
+
+G0 = 9.80665
+
+
+def test_imu_default_range_and_resolution_are_16_g_and_2000_deg_s_at_16_bits():
+    p = ImuParams()
+    assert p.acc_range == pytest.approx(16 * G0) and p.gyro_range == pytest.approx(math.radians(2000))
+    imu = Imu(p)
+    # 2048 LSB/g and 16.4 LSB per °/s, the data-sheet sensitivities of these full scales
+    assert 1.0 / (imu._lsb[0] / G0) == pytest.approx(2048.0)
+    assert 1.0 / math.degrees(imu._lsb[3]) == pytest.approx(16.384)
+
+
+def test_imu_saturates_at_full_scale_and_counts_the_clipped_samples():
+    dt = 1e-3
+    imu = Imu(_quiet(lpf=False, delayed=False, quantize=True), np.random.default_rng(0))
+    r_acc, r_gyro = imu.p.acc_range, imu.p.gyro_range
+    # a hard touchdown: the 3,385 m/s² of a 6 m/s drop onto 20°, and a 50 rad/s tumble
+    for k in range(3):
+        a, g = imu.sample(np.array([12.0, -3385.0, 9.81]), np.array([0.1, 0.0, 50.0]), dt)
+        assert a[1] == -r_acc and g[2] == r_gyro
+        assert abs(a[0] - 12.0) <= imu._lsb[0] / 2 and abs(g[0] - 0.1) <= imu._lsb[3] / 2
+    assert imu.counts() == {"acc_clipped": 3, "gyro_clipped": 3}
+    imu.sample(np.array([0.0, 0.0, 15.9 * G0]), np.array([0.0, -34.0, 0.0]), dt)   # inside
+    imu.sample(np.array([0.0, 0.0, 9.81]), np.array([0.0, 0.0, -40.0]), dt)        # gyro only
+    assert imu.counts() == {"acc_clipped": 3, "gyro_clipped": 4}
+    imu.reset()
+    assert imu.counts() == {"acc_clipped": 0, "gyro_clipped": 0}
+
+
+def test_imu_clips_before_its_low_pass_as_the_converter_does():
+    dt = 1e-3
+    imu = Imu(_quiet(delayed=False), np.random.default_rng(0))
+    imu.sample(np.zeros(3), np.zeros(3), dt)
+    peak = max(imu.sample(np.array([0.0, 0.0, 1e4]), np.zeros(3), dt)[0][2] for _ in range(3))
+    alpha = -math.expm1(-2 * math.pi * imu.p.lpf_hz * dt)
+    # the filter sees the saturated value: three steps of a first-order lag towards 16 g
+    assert peak == pytest.approx(imu.p.acc_range * (1 - (1 - alpha) ** 3), rel=1e-12)
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 2 ** 32 - 1), scale=st.floats(0.01, 300.0))
+def test_imu_output_is_whole_lsbs_within_half_an_lsb_of_the_unquantised_reading(seed, scale):
+    dt, rng = 1e-3, np.random.default_rng(seed)
+    fine = Imu(ImuParams(quantize=False), np.random.default_rng(seed))
+    coarse = Imu(ImuParams(), np.random.default_rng(seed))
+    lsb = coarse._lsb
+    for _ in range(20):
+        f, w = scale * rng.standard_normal(3), 0.1 * scale * rng.standard_normal(3)
+        a0, g0 = fine.sample(f, w, dt)
+        a1, g1 = coarse.sample(f, w, dt)
+        x0, x1 = np.concatenate((a0, g0)), np.concatenate((a1, g1))
+        np.testing.assert_allclose(x1 / lsb, np.round(x1 / lsb), atol=1e-6)
+        assert np.all(np.abs(x1 - x0) <= lsb / 2 * (1 + 1e-9))
+        assert np.all(np.abs(x1) <= coarse._range + lsb / 2)
+
+
+def test_imu_range_and_resolution_come_from_the_scenario():
+    from landing_contract.scenario import defaults, merge
+    from sitl.plant import VehicleModel
+    m = VehicleModel(merge(defaults(), {"plant": {"params": {"imu": {
+        "acc_range": 8 * G0, "gyro_range": math.radians(500.0), "bits": 12}}}}))
+    assert (m.imu.p.acc_range, m.imu.p.gyro_range, m.imu.p.bits) == (8 * G0, math.radians(500.0), 12)
+    assert m.imu._lsb[0] == pytest.approx(16 * G0 / 4096)
+    m.close()
+    with pytest.raises(ValueError, match="plant.params.imu.acc_rang"):
+        VehicleModel(merge(defaults(), {"plant": {"params": {"imu": {"acc_rang": 1.0}}}}))
 
 
 def test_imu_is_deterministic_from_the_seed():
@@ -112,3 +182,26 @@ def test_estimator_noise_off_passes_the_truth_through():
     np.testing.assert_array_equal(p, [1, 2, 3])
     np.testing.assert_array_equal(qq, q)
     np.testing.assert_array_equal(w, [0, 1, 0])
+
+
+def test_a_hard_touchdown_reads_at_most_full_scale_and_is_counted():
+    """A 6 m/s unpowered drop onto 20°: the contact impulse is thousands of m/s² of true
+    specific force for a step, which a ±16 g accelerometer reports as 16 g."""
+    from landing_contract.scenario import PLANT_EFFECTS, defaults, merge
+    from sitl.plant import VehicleModel
+    effects = {k: False for k in PLANT_EFFECTS} | {"imu": True}
+    m = VehicleModel(merge(defaults(), {"world": {"incline_deg": 20.0}, "plant": {"effects": effects}}))
+    w = m.world
+    w.set_pose(w.top_center + w.normal * 0.3, w.platform_R, np.array([0.0, 0.0, -6.0]))
+    m.state = m._snapshot(0.0, None)
+    peak_true = peak_read = 0.0
+    for _ in range(300):
+        s = m.sense()
+        peak_read = max(peak_read, float(np.abs(s.accel).max()))
+        m.step(np.zeros(4), False)
+        f_true = m.state.R.T @ (m.state.a + np.array([0.0, 0.0, 9.81]))
+        peak_true = max(peak_true, float(np.abs(f_true).max()))
+    assert peak_true > 20 * G0
+    assert peak_read <= m.imu.p.acc_range * (1 + 1e-12)
+    assert m.imu.counts()["acc_clipped"] >= 1
+    m.close()
