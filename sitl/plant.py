@@ -52,7 +52,7 @@ from .link import DelayLine
 from .lugre import LuGre, LuGreParams
 from .sensors import EstimatorNoise, EstimatorNoiseParams, Imu, ImuParams, LimitSwitches
 from .world import Contacts, Plant, World
-from .zmp_truth import true_zmp
+from .zmp_truth import contact_plane_depth, true_zmp
 
 EFFECTS = PLANT_EFFECTS
 # Table 1 (corrected): surface contact stiffness [N/m] and damping [N s/m]
@@ -147,6 +147,7 @@ class VehicleModel:
         self._v_ind = np.zeros(4)
         self._legs_b = af.leg_positions()
         self._hubs_b = af.rotor_positions()
+        self._zmp_depth = contact_plane_depth(af)    # the leg plane of Eq. A22, where the feet touch
         self.zmp = None
         self.mu_lugre = None
         self.state = self._snapshot(0.0, None)
@@ -196,7 +197,7 @@ class VehicleModel:
         pressed = self.switches.update(s.contacts.f_n)
         bits = sum(1 << i for i, b in enumerate(pressed) if b)
         self.zmp = true_zmp(self.world.plant.mass, self.world.plant.inertia, self.world.plant.com_offset,
-                            s.w, s.w_dot, f_true, self.thrust, self.airframe.arm, self.airframe.h_com)
+                            s.w, s.w_dot, f_true, self.thrust, self.airframe.arm, self._zmp_depth)
         return SensorSample(int(round(s.t * 1e6)), acc, gyro, pe, qe, ve, we, bits)
 
     _est_last = (np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))

@@ -23,6 +23,12 @@ from typing import NamedTuple
 F_Z_FLOOR = 1e-5   # [N], lower bound on the F_grf,z denominator (App. D.1)
 
 
+def contact_plane_depth(airframe) -> float:
+    """Depth below O of the plane the feet touch [m]: the foot spheres' centres
+    (`Airframe.leg_positions`, h_com below O) plus their radius (0.24 + 0.01 m nominal)."""
+    return -float(min(z for _, _, z in airframe.leg_positions().tolist())) + airframe.leg_radius
+
+
 def _floats(x):
     """Python floats (nested for 2-D) from an array or a sequence, cheaply."""
     return x.tolist() if hasattr(x, "tolist") else [

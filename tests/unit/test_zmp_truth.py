@@ -76,3 +76,35 @@ def test_denominator_floor_in_free_fall():
     z = true_zmp(1.0, _inertia(1), np.zeros(3), np.zeros(3), np.array([0.0, 1.0, 0.0]),
                  np.zeros(3), np.zeros(4), L, H)
     assert z.x == pytest.approx(-z.tau_o[1] / F_Z_FLOOR)
+
+
+def test_the_leg_plane_is_where_the_feet_touch():
+    from landing_contract.airframe import NOMINAL
+    from sitl.zmp_truth import contact_plane_depth
+    assert contact_plane_depth(NOMINAL) == pytest.approx(NOMINAL.h_com + NOMINAL.leg_radius)
+    assert contact_plane_depth(NOMINAL.with_overrides(h_com=0.3, leg_radius=0.02)) == pytest.approx(0.32)
+
+
+@pytest.mark.parametrize("incline", [0.0, 20.0, 30.0])
+def test_true_zmp_of_a_resting_vehicle_is_the_centre_of_pressure_bullet_reports(incline):
+    """At rest, the ZMP is the centre of pressure of the contact normal forces on the surface
+    the feet touch (the friction forces lie in that plane and have no moment about it)."""
+    import pybullet as pb
+
+    from landing_contract.scenario import PLANT_EFFECTS, defaults, merge
+    from sitl.plant import VehicleModel
+    co = [0.05, -0.03, -0.03]
+    m = VehicleModel(merge(defaults(), {"world": {"incline_deg": incline}, "plant": {
+        "effects": {k: False for k in PLANT_EFFECTS}, "com_offset": co}}))
+    m.place_on_platform()
+    for _ in range(500):
+        m.step(np.zeros(4), False)
+    m.sense()
+    s, w = m.state, m.world
+    cps = pb.getContactPoints(bodyA=w.body, bodyB=w.platform, physicsClientId=w.cid)
+    f = np.array([c[9] for c in cps])
+    on_surface = np.array([c[6] for c in cps])                     # contact points on the platform
+    cop = s.R.T @ (f @ on_surface / f.sum() - s.p)                  # body axes, from O
+    assert cop[2] == pytest.approx(-0.25, abs=2e-4)                 # the plane the feet touch
+    assert m.zmp.x == pytest.approx(cop[0], abs=2e-4) and m.zmp.y == pytest.approx(cop[1], abs=2e-4)
+    m.close()
