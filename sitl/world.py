@@ -5,7 +5,7 @@ up (x north, y west), body FLU with its origin at the nominal CoM (the airframe'
 centre, `Airframe.rotor_positions()`), legs `Airframe.leg_positions()` below the rotors.
 
 Solver (§3.1.1, Table 1): fixed 1 ms step, Dantzig LCP (`CONSTRAINT_SOLVER_LCP_DANTZIG`),
-2000 iterations. Three engine facts (pybullet 3.2.7) decide the rest:
+2000 iterations. Four engine facts (pybullet 3.2.7) decide the rest:
 
 - Bullet's rigid-body contact path, where each contact's first friction direction is its slip
   direction (so the Dantzig friction box |λ_1|, |λ_2| ≤ μλ_n is the isotropic Coulomb limit of
@@ -24,6 +24,10 @@ Solver (§3.1.1, Table 1): fixed 1 ms step, Dantzig LCP (`CONSTRAINT_SOLVER_LCP_
   ERP·depth/dt is part of the velocity target and leaves the contact as rebound speed, so the
   contact ERP is 0.01 rather than Table 1's 0.1: the rebound stays within 0.01 of e_res up to
   6 m/s, and a penetration is recovered with a 0.1 s time constant.
+- The rigid-body friction rows hold the contact velocity without the step's external torque,
+  which Bullet adds after the solve: a moment the feet should hold slips them instead. The
+  rotor wrench's moment therefore enters as an angular-velocity increment before the step
+  (`apply_rotor_wrench`).
 
 PyBullet reports a body's pose at its inertial frame (the true CoM, principal axes); the world
 converts to the airframe's geometric frame for everything it publishes.
@@ -146,6 +150,8 @@ class World:
                           restitution=1.0, rollingFriction=0.0, spinningFriction=0.0,
                           linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
         self._legs_b = legs
+        self._com_b = np.asarray(pl.com_offset, dtype=float)
+        self._inv_inertia_b = np.linalg.inv(pl.inertia)     # about the true CoM, body axes
         self._rotors_b = af.rotor_positions()
         self.t = 0.0
 
@@ -207,20 +213,36 @@ class World:
     def apply_rotor_wrench(self, thrust: np.ndarray, yaw_torque: np.ndarray, R: np.ndarray,
                            p: np.ndarray, force_b: np.ndarray | None = None,
                            torque_b: np.ndarray | None = None) -> None:
-        """Thrust along body +z at each hub; yaw reactions and any extra body torque as a couple."""
+        """Thrust along body +z at each hub, yaw reactions, any extra body torque, and a
+        body-frame force at the body origin (drag, flapping), for the next step.
+
+        The resultant force acts at the true CoM; its moment about the CoM enters as the
+        angular-velocity increment I⁻¹ M dt that Bullet would add itself (semi-implicit Euler),
+        but before the solve. Bullet's rigid-body friction rows leave an external torque out of
+        the velocity they hold at zero and add it after the solve, so a moment the feet should
+        resist (pitch from a CoM offset under reverse thrust, yaw from the rotors) would slip
+        them by Δω × r every step: a steady creep of 0.02-0.03 m/s on the platform.
+        """
         c = self.cid
-        z = R[:, 2]
-        hubs = p + self._rotors_b @ R.T
-        for i in range(4):
-            pb.applyExternalForce(self.body, -1, (z * thrust[i]).tolist(), hubs[i].tolist(),
-                                  pb.WORLD_FRAME, physicsClientId=c)
-        tau_b = np.array([0.0, 0.0, float(np.sum(yaw_torque))])
+        cx, cy, _ = self._com_b.tolist()
+        f_z = float(np.sum(thrust))
+        mx = my = 0.0
+        for (hx, hy, _), f in zip(self._rotors_b.tolist(), thrust.tolist()):
+            mx += (hy - cy) * f                            # (hub − c) × (0, 0, f)
+            my -= (hx - cx) * f
+        m_b = np.array([mx, my, float(np.sum(yaw_torque))])
+        f_b = np.array([0.0, 0.0, f_z])
         if torque_b is not None:
-            tau_b = tau_b + torque_b
-        pb.applyExternalTorque(self.body, -1, (R @ tau_b).tolist(), pb.WORLD_FRAME, physicsClientId=c)
-        if force_b is not None:           # body-frame force at the body origin (drag, flapping)
-            pb.applyExternalForce(self.body, -1, (R @ force_b).tolist(), p.tolist(),
-                                  pb.WORLD_FRAME, physicsClientId=c)
+            m_b += torque_b
+        if force_b is not None:                            # at the body origin, −c from the CoM
+            f_b += force_b
+            m_b += cross3(-self._com_b, force_b)
+        com = p + R @ self._com_b
+        pb.applyExternalForce(self.body, -1, (R @ f_b).tolist(), com.tolist(), pb.WORLD_FRAME,
+                              physicsClientId=c)
+        w = np.asarray(pb.getBaseVelocity(self.body, physicsClientId=c)[1])
+        pb.resetBaseVelocity(self.body, angularVelocity=(w + R @ (self._inv_inertia_b @ m_b) * self.dt).tolist(),
+                             physicsClientId=c)
 
     def step(self) -> None:
         pb.stepSimulation(physicsClientId=self.cid)

@@ -105,3 +105,50 @@ def test_default_platform_stands_clear_of_the_ground(incline):
     assert lo[2] > 0.0
     # an explicit height is used as given
     assert world(incline_deg=incline, platform_height=0.4).platform_center[2] == pytest.approx(0.4)
+
+
+def test_a_moment_the_feet_can_hold_does_not_move_a_resting_vehicle():
+    """Reverse thrust on a vehicle whose CoM is off its geometric centre pitches it onto its
+    feet, which hold it; Bullet's friction rows, which do not see an applied external torque,
+    let such a moment slip the feet every step (a steady 0.025 m/s creep) unless the moment
+    enters as an angular-velocity increment before the solve."""
+    w = World({**defaults()["world"], "incline_deg": 10.0},
+              Plant(NOMINAL, 1.0, NOMINAL.inertia.copy(), np.array([0.08, -0.05, -0.03])))
+    w.place_on_platform()
+    for _ in range(300):
+        w.step()
+    p0, _ = w.pose()
+    for _ in range(2000):
+        p, R = w.pose()
+        w.apply_rotor_wrench(np.full(4, -3.3), np.array([0.01, -0.01, 0.01, -0.012]), R, p)
+        w.step()
+    p, R = w.pose()
+    assert np.linalg.norm(p - p0) < 1e-4 and np.linalg.norm(w.velocities(R)[1]) < 1e-3
+    w.close()
+
+
+def test_rotor_wrench_turns_a_free_body_as_euler_equations_say():
+    """Constant body-frame wrench on a free body with a CoM offset and a full inertia: the
+    body rates after 0.1 s against an accurate integration of I ω̇ = M − ω × I ω."""
+    from scipy.integrate import solve_ivp
+    inertia = NOMINAL.inertia.copy()
+    inertia[0, 1] = inertia[1, 0] = 8e-4
+    c = np.array([0.07, -0.04, -0.03])
+    w = World(defaults()["world"], Plant(NOMINAL, 1.03, inertia, c))
+    w.set_pose(np.array([0.0, 0.0, 50.0]), np.eye(3))
+    thrust, yaw = np.array([2.5, 2.6, 2.4, 2.55]), np.array([0.01, -0.012, 0.01, -0.011])
+    f_b, tau_b = np.array([0.05, -0.02, 0.01]), np.array([0.002, -0.001, 0.0005])
+    for _ in range(100):
+        p, R = w.pose()
+        w.apply_rotor_wrench(thrust, yaw, R, p, force_b=f_b, torque_b=tau_b)
+        w.step()
+    _, R = w.pose()
+    omega = w.velocities(R)[1]
+    w.close()
+    hubs = NOMINAL.rotor_positions()
+    m = sum(np.cross(hubs[i] - c, [0.0, 0.0, thrust[i]]) for i in range(4))
+    m = m + np.array([0.0, 0.0, yaw.sum()]) + tau_b + np.cross(-c, f_b)
+    inv = np.linalg.inv(inertia)
+    ref = solve_ivp(lambda t, x: inv @ (m - np.cross(x, inertia @ x)), (0.0, 0.1), np.zeros(3),
+                    rtol=1e-11, atol=1e-12).y[:, -1]
+    assert np.abs(omega - ref).max() < 2e-3 * np.abs(ref).max()
