@@ -11,7 +11,7 @@ so users can ablate the plant as well as the controller:
 | bemt, flapping, drag, gyroscopic | `aero.RotorAero` (App. B.2, A12–A14) | Eq. 2 thrust, k_τΩ² yaw |
 | ground_effect | `ground_effect` (A15), batched ray casts | no ground effect |
 | lugre | `lugre.LuGre` (Eq. 4) | Bullet's Coulomb friction at μ_s |
-| imu | `sensors.Imu` (noise, bias walk, low-pass, 2 ms delay) | ideal IMU |
+| imu | `sensors.Imu` (noise, bias walk, ±16 g / ±2000 °/s range, 16 bits, low-pass, 2 ms delay) | ideal IMU |
 | estimator_noise | `sensors.EstimatorNoise` + 2 ms delay (§3.1.1) | true state |
 | compliant_contact | surface k, d as Bullet contact stiffness/damping | rigid LCP contact with e_res |
 
@@ -52,7 +52,7 @@ from .link import DelayLine
 from .lugre import LuGre, LuGreParams
 from .sensors import EstimatorNoise, EstimatorNoiseParams, Imu, ImuParams, LimitSwitches
 from .world import Contacts, Plant, World
-from .zmp_truth import true_zmp
+from .zmp_truth import contact_plane_depth, true_zmp
 
 EFFECTS = PLANT_EFFECTS
 # Table 1 (corrected): surface contact stiffness [N/m] and damping [N s/m]
@@ -137,7 +137,8 @@ class VehicleModel:
         self.ge = params_of(pc, "ground_effect", enabled=eff["ground_effect"])
         imu = params_of(pc, "imu")
         self.imu = Imu(imu if eff["imu"] else
-                       dataclasses.replace(imu, noise=False, bias=False, lpf=False, delayed=False), rng[2])
+                       dataclasses.replace(imu, noise=False, bias=False, lpf=False, delayed=False,
+                                           saturate=False, quantize=False), rng[2])
         self.estimator = EstimatorNoise(params_of(pc, "estimator", noise=eff["estimator_noise"]), rng[3])
         self.est_delay = DelayLine(ESTIMATOR_DELAY if eff["estimator_noise"] else 0.0)
         self.switches = LimitSwitches()
@@ -146,6 +147,7 @@ class VehicleModel:
         self._v_ind = np.zeros(4)
         self._legs_b = af.leg_positions()
         self._hubs_b = af.rotor_positions()
+        self._zmp_depth = contact_plane_depth(af)    # the leg plane of Eq. A22, where the feet touch
         self.zmp = None
         self.mu_lugre = None
         self.state = self._snapshot(0.0, None)
@@ -195,7 +197,7 @@ class VehicleModel:
         pressed = self.switches.update(s.contacts.f_n)
         bits = sum(1 << i for i, b in enumerate(pressed) if b)
         self.zmp = true_zmp(self.world.plant.mass, self.world.plant.inertia, self.world.plant.com_offset,
-                            s.w, s.w_dot, f_true, self.thrust, self.airframe.arm, self.airframe.h_com)
+                            s.w, s.w_dot, f_true, self.thrust, self.airframe.arm, self._zmp_depth)
         return SensorSample(int(round(s.t * 1e6)), acc, gyro, pe, qe, ve, we, bits)
 
     _est_last = (np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
@@ -230,39 +232,41 @@ class VehicleModel:
     def _apply_lugre(self, s: State) -> None:
         """Eq. 4 sets the friction bound of the next LCP solve.
 
-        The bristles ζ_i of each foot on the platform integrate its slip velocity (from the
-        last solve) exactly, and Eq. 4 gives the friction per unit normal force,
-        μ_LuGre = |σ0 ζ + σ1 ζ̇ + σ2 v|. That coefficient, averaged over the touching feet, is
-        the Coulomb bound Bullet's Dantzig LCP enforces in the next step, so the tangential
-        force is resolved implicitly together with the normal force (impacts included), and
-        friction is counted once: Bullet supplies the direction and the sticking force, LuGre
-        the limit. Sticking builds bristle deflection until μ_LuGre carries the load
-        (presliding); slipping lowers it along the Stribeck curve to μ_k. Applying the LuGre
-        force explicitly instead is unstable here: the bristle stiffness σ0 λ_n (~30 kN/m per
-        foot under reverse thrust) against a foot's effective mass is beyond what a 1 ms
-        explicit coupling can carry, and an impact's one-step normal impulse would turn into
-        a tangential kick on the next step.
+        A foot is loaded when the last solve pressed it onto the platform (λ_n,i > 0); Bullet
+        also lists touching feet it gave no force and feet still inside the contact margin
+        after a rebound, and those carry no friction. The bristles ζ_i of each loaded foot
+        integrate its slip velocity (from the last solve) exactly; an unloaded foot's bristle
+        relaxes to 0 (`LuGre.step` with λ_n = 0), so it meets the surface again with a fresh
+        bristle. Eq. 4 gives each loaded foot's friction λ_t,i = λ_n,i |σ0 ζ + σ1 ζ̇ + σ2 v|.
+        Bullet takes one friction coefficient per body pair, not per foot, so the bound of
+        the next solve is the load-weighted coefficient μ = Σ λ_t,i / Σ λ_n,i: with the last
+        solve's load distribution the LCP's total friction limit is the sum of the feet's own
+        Eq. 4 limits. The Dantzig LCP resolves the tangential force implicitly together with
+        the normal force (impacts included), so friction is counted once: Bullet supplies the
+        direction and the sticking force, LuGre the limit. Sticking builds bristle deflection
+        until μ carries the load (presliding); slipping lowers it along the Stribeck curve
+        to μ_k. Applying the LuGre force explicitly instead is unstable here: the bristle
+        stiffness σ0 λ_n (~30 kN/m per foot under reverse thrust) against a foot's effective
+        mass is beyond what a 1 ms explicit coupling can carry, and an impact's one-step
+        normal impulse would turn into a tangential kick on the next step.
         """
-        c = s.contacts
-        legs = [i for i in range(4) if c.on_platform >> i & 1]
+        f_n = s.contacts.f_platform                        # λ_n,i of the last solve [N]
         w_world = s.R @ s.w
         feet = s.p + self._legs_b @ s.R.T
         v_t = np.zeros((4, 2))
-        f_n = np.zeros(4)
         for i in range(4):
             v_cp = s.v + cross3(w_world, feet[i] - s.p)
             v_t[i, 0], v_t[i, 1] = v_cp @ self._t1, v_cp @ self._t2
-        for i in legs:
-            f_n[i] = 1.0                                   # per unit normal force
-        if not legs:                                       # airborne: bristles relax; the next
-            self.lugre.step(v_t, f_n, self.dt)             # touch meets a fresh bristle (σ1 ζ̇ = σ1 v)
-            speed = float(np.max(np.hypot(v_t[:, 0], v_t[:, 1])))
-            mu = min(self._mu_cap(speed), self.lugre.p.sigma1 * speed + self.lugre.p.sigma2 * speed)
-        else:
-            f_t = self.lugre.step(v_t, f_n, self.dt)
-            mus = [math.hypot(f_t[i, 0], f_t[i, 1]) for i in legs]
-            speed = max(math.hypot(v_t[i, 0], v_t[i, 1]) for i in legs)
-            mu = min(sum(mus) / len(mus), self._mu_cap(speed))
+        f_t = self.lugre.step(v_t, f_n, self.dt)           # unloaded feet: ζ_i = 0, no force
+        loaded = [i for i in range(4) if f_n[i] > 0.0]
+        if loaded:
+            load = sum(float(f_n[i]) for i in loaded)
+            mu = sum(math.hypot(f_t[i, 0], f_t[i, 1]) for i in loaded) / load
+            speed = max(math.hypot(v_t[i, 0], v_t[i, 1]) for i in loaded)
+            mu = min(mu, self._mu_cap(speed))
+        else:                                              # nothing loaded: the next touch meets
+            speed = float(np.max(np.hypot(v_t[:, 0], v_t[:, 1])))   # a fresh bristle, ζ = 0,
+            mu = min(self._mu_cap(speed), (self.lugre.p.sigma1 + self.lugre.p.sigma2) * speed)
         self.mu_lugre = mu
         pb.changeDynamics(self.world.body, -1, lateralFriction=mu, physicsClientId=self.world.cid)
 

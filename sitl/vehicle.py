@@ -163,7 +163,7 @@ class Vehicle:
             self.pub.flush()
             self.pub.put("vehicle/episode", self.t, {
                 "event": "end", "episode": self.episode, "info": o.to_dict(),
-                "link": self.link_counts()})
+                "link": self.link_counts(), "imu": self.model.imu.counts()})
             if self.lockstep:
                 self.paused = True
                 self.pub.end_of_stream(self.t)     # the episode's samples are all out

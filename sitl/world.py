@@ -5,10 +5,29 @@ up (x north, y west), body FLU with its origin at the nominal CoM (the airframe'
 centre, `Airframe.rotor_positions()`), legs `Airframe.leg_positions()` below the rotors.
 
 Solver (§3.1.1, Table 1): fixed 1 ms step, Dantzig LCP (`CONSTRAINT_SOLVER_LCP_DANTZIG`),
-2000 iterations, ERP 0.1, split impulse. Bullet applies split impulse only to maximal-coordinate
-rigid bodies (btRigidBody), not to btMultiBody, so the vehicle is created with
-`useMaximalCoordinates=True`: one rigid body with a compound collision shape (centre box, the
-"+" arms and four foot spheres) so that every solver setting configured here really acts on it.
+2000 iterations. Four engine facts (pybullet 3.2.7) decide the rest:
+
+- Bullet's rigid-body contact path, where each contact's first friction direction is its slip
+  direction (so the Dantzig friction box |λ_1|, |λ_2| ≤ μλ_n is the isotropic Coulomb limit of
+  a sliding contact), takes a contact only when both bodies are btRigidBody. `createMultiBody`
+  makes a btMultiBody unless told otherwise, even of a static box, and a contact with one goes
+  through the multibody path: fixed friction axes (√2 μ on the diagonal), no split impulse.
+  So the vehicle, the platform and the ground are all `useMaximalCoordinates=True`: the vehicle
+  one rigid body with a compound shape (centre box, "+" arms, four foot spheres), the others
+  static.
+- Dantzig pivoting needs a definite MLCP matrix. Four feet on a plane give 12 rows of rank 6;
+  without regularisation it fails and Bullet silently solves the step with its sequential-
+  impulse fallback instead. A global CFM of 1e-6 (adding 1e-3 to diagonal entries of ~1–10
+  kg⁻¹) makes the problem definite, and Dantzig solves every contact step.
+- Split impulse is off: Bullet solves its position pass as a second MLCP, on which Dantzig
+  fails, so with split impulse every step falls back. Without it the position correction
+  ERP·depth/dt is part of the velocity target and leaves the contact as rebound speed, so the
+  contact ERP is 0.01 rather than Table 1's 0.1: the rebound stays within 0.01 of e_res up to
+  6 m/s, and a penetration is recovered with a 0.1 s time constant.
+- The rigid-body friction rows hold the contact velocity without the step's external torque,
+  which Bullet adds after the solve: a moment the feet should hold slips them instead. The
+  rotor wrench's moment therefore enters as an angular-velocity increment before the step
+  (`apply_rotor_wrench`).
 
 PyBullet reports a body's pose at its inertial frame (the true CoM, principal axes); the world
 converts to the airframe's geometric frame for everything it publishes.
@@ -30,6 +49,9 @@ SURFACES = {
     "high": {"mu_s": 0.85, "mu_k": 0.60, "e_res": 0.20},
     "low": {"mu_s": 0.30, "mu_k": 0.21, "e_res": 0.27},
 }
+GLOBAL_CFM = 1e-6       # regularises the four-foot MLCP so that Dantzig solves it (see above)
+CONTACT_ERP = 0.01      # position correction per step, kept out of the rebound (see above)
+SOLVER_RESIDUAL = 1e-10  # should the fallback still run, it iterates to this squared residual
 
 
 @dataclass
@@ -49,7 +71,8 @@ class Plant:
 @dataclass
 class Contacts:
     f_n: np.ndarray              # normal force on each leg, from whatever it stands on [N]
-    on_platform: int             # bitmask of legs touching the platform
+    f_platform: np.ndarray       # the part of f_n the platform carries [N]
+    on_platform: int             # bitmask of legs with a platform contact in Bullet's list
     on_ground: bool              # anything touches the ground plane
     body_contact: bool           # the airframe (not a foot) touches something
 
@@ -72,14 +95,14 @@ class World:
         pb.setGravity(0, 0, -GRAVITY, physicsClientId=c)
         pb.setPhysicsEngineParameter(
             fixedTimeStep=self.dt, numSubSteps=0, numSolverIterations=2000,
-            constraintSolverType=pb.CONSTRAINT_SOLVER_LCP_DANTZIG, useSplitImpulse=1,
-            splitImpulsePenetrationThreshold=-0.02, erp=0.1, contactERP=0.1, frictionERP=0.1,
+            constraintSolverType=pb.CONSTRAINT_SOLVER_LCP_DANTZIG, globalCFM=GLOBAL_CFM, useSplitImpulse=0,
+            erp=0.1, contactERP=CONTACT_ERP, frictionERP=0.1, solverResidualThreshold=SOLVER_RESIDUAL,
             deterministicOverlappingPairs=1, physicsClientId=c)
         surf = SURFACES[self.cfg["friction"]]
         self.surface = surf
         # ground plane, z = 0
         gshape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
-        self.ground = pb.createMultiBody(0, gshape, physicsClientId=c)
+        self.ground = pb.createMultiBody(0, gshape, useMaximalCoordinates=True, physicsClientId=c)
         pb.changeDynamics(self.ground, -1, lateralFriction=1.0, restitution=0.1, physicsClientId=c)
         # the inclined, finite platform: a box pitched by alpha about world y; its surface
         # rises towards -x, so the downhill direction is +x
@@ -90,7 +113,8 @@ class World:
         self.platform_q = pb.getQuaternionFromEuler([0.0, a, 0.0])
         self.platform_center = np.array([self.cfg["platform_x"], 0.0, platform_center_height(self.cfg)])
         self.platform = pb.createMultiBody(0, pshape, basePosition=self.platform_center.tolist(),
-                                           baseOrientation=self.platform_q, physicsClientId=c)
+                                           baseOrientation=self.platform_q, useMaximalCoordinates=True,
+                                           physicsClientId=c)
         self.platform_R = rot(self.platform_q)
         self.normal = self.platform_R[:, 2].copy()
         self.top_center = self.platform_center + self.normal * PLATFORM_THICKNESS / 2
@@ -126,6 +150,8 @@ class World:
                           restitution=1.0, rollingFriction=0.0, spinningFriction=0.0,
                           linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
         self._legs_b = legs
+        self._com_b = np.asarray(pl.com_offset, dtype=float)
+        self._inv_inertia_b = np.linalg.inv(pl.inertia)     # about the true CoM, body axes
         self._rotors_b = af.rotor_positions()
         self.t = 0.0
 
@@ -161,6 +187,7 @@ class World:
 
     def contacts(self, R: np.ndarray, p: np.ndarray) -> Contacts:
         f_n = np.zeros(4)
+        f_platform = np.zeros(4)
         on_platform = 0
         on_ground = False
         body_contact = False
@@ -179,26 +206,43 @@ class World:
             f_n[i] += fn
             if other == self.platform:
                 on_platform |= 1 << i
-        return Contacts(f_n, on_platform, on_ground, body_contact)
+                f_platform[i] += fn
+        return Contacts(f_n, f_platform, on_platform, on_ground, body_contact)
 
     # -- stepping -----------------------------------------------------------------------------
     def apply_rotor_wrench(self, thrust: np.ndarray, yaw_torque: np.ndarray, R: np.ndarray,
                            p: np.ndarray, force_b: np.ndarray | None = None,
                            torque_b: np.ndarray | None = None) -> None:
-        """Thrust along body +z at each hub; yaw reactions and any extra body torque as a couple."""
+        """Thrust along body +z at each hub, yaw reactions, any extra body torque, and a
+        body-frame force at the body origin (drag, flapping), for the next step.
+
+        The resultant force acts at the true CoM; its moment about the CoM enters as the
+        angular-velocity increment I⁻¹ M dt that Bullet would add itself (semi-implicit Euler),
+        but before the solve. Bullet's rigid-body friction rows leave an external torque out of
+        the velocity they hold at zero and add it after the solve, so a moment the feet should
+        resist (pitch from a CoM offset under reverse thrust, yaw from the rotors) would slip
+        them by Δω × r every step: a steady creep of 0.02-0.03 m/s on the platform.
+        """
         c = self.cid
-        z = R[:, 2]
-        hubs = p + self._rotors_b @ R.T
-        for i in range(4):
-            pb.applyExternalForce(self.body, -1, (z * thrust[i]).tolist(), hubs[i].tolist(),
-                                  pb.WORLD_FRAME, physicsClientId=c)
-        tau_b = np.array([0.0, 0.0, float(np.sum(yaw_torque))])
+        cx, cy, _ = self._com_b.tolist()
+        f_z = float(np.sum(thrust))
+        mx = my = 0.0
+        for (hx, hy, _), f in zip(self._rotors_b.tolist(), thrust.tolist()):
+            mx += (hy - cy) * f                            # (hub − c) × (0, 0, f)
+            my -= (hx - cx) * f
+        m_b = np.array([mx, my, float(np.sum(yaw_torque))])
+        f_b = np.array([0.0, 0.0, f_z])
         if torque_b is not None:
-            tau_b = tau_b + torque_b
-        pb.applyExternalTorque(self.body, -1, (R @ tau_b).tolist(), pb.WORLD_FRAME, physicsClientId=c)
-        if force_b is not None:           # body-frame force at the body origin (drag, flapping)
-            pb.applyExternalForce(self.body, -1, (R @ force_b).tolist(), p.tolist(),
-                                  pb.WORLD_FRAME, physicsClientId=c)
+            m_b += torque_b
+        if force_b is not None:                            # at the body origin, −c from the CoM
+            f_b += force_b
+            m_b += cross3(-self._com_b, force_b)
+        com = p + R @ self._com_b
+        pb.applyExternalForce(self.body, -1, (R @ f_b).tolist(), com.tolist(), pb.WORLD_FRAME,
+                              physicsClientId=c)
+        w = np.asarray(pb.getBaseVelocity(self.body, physicsClientId=c)[1])
+        pb.resetBaseVelocity(self.body, angularVelocity=(w + R @ (self._inv_inertia_b @ m_b) * self.dt).tolist(),
+                             physicsClientId=c)
 
     def step(self) -> None:
         pb.stepSimulation(physicsClientId=self.cid)
