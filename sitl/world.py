@@ -22,7 +22,7 @@ import numpy as np
 import pybullet as pb
 
 from landing_contract.airframe import GRAVITY, Airframe
-from landing_contract.linalg import cross3, matrix_to_quat
+from landing_contract.linalg import cross3, matrix_to_quat, quat_to_matrix
 from landing_contract.scenario import PLATFORM_THICKNESS, platform_center_height
 
 SURFACES = {
@@ -55,7 +55,8 @@ class Contacts:
 
 
 def rot(q_xyzw) -> np.ndarray:
-    return np.array(pb.getMatrixFromQuaternion(q_xyzw)).reshape(3, 3)
+    x, y, z, w = q_xyzw
+    return quat_to_matrix((w, x, y, z))
 
 
 class World:
@@ -152,6 +153,14 @@ class World:
         v = np.asarray(v_com) - cross3(w_world, R @ self.plant.com_offset)
         return v, R.T @ w_world
 
+    def read_state(self, out: np.ndarray) -> None:
+        """The body's raw state in one read of each kind, into out (13,): the CoM [0:3], the
+        inertial frame's quaternion (x, y, z, w) [3:7], the CoM's velocity [7:10] and the
+        world angular velocity [10:13] (`pose`/`velocities` convert them; so does the plant)."""
+        com, q = pb.getBasePositionAndOrientation(self.body, physicsClientId=self.cid)
+        v, w = pb.getBaseVelocity(self.body, physicsClientId=self.cid)
+        out[:] = com + q + v + w
+
     def place_on_platform(self, offset_xy=(0.0, 0.0)) -> None:
         """Rest the vehicle on the platform surface, aligned with it (for tests and resets)."""
         R = self.platform_R
@@ -199,6 +208,12 @@ class World:
         if force_b is not None:           # body-frame force at the body origin (drag, flapping)
             pb.applyExternalForce(self.body, -1, (R @ force_b).tolist(), p.tolist(),
                                   pb.WORLD_FRAME, physicsClientId=c)
+
+    def apply_wrench(self, force: list, torque: list, com: list) -> None:
+        """A world force at the CoM (`com`, exactly as read: no moment) and a world torque about
+        it: the whole wrench of one step in two calls (see plant.rotor_wrench_reference)."""
+        pb.applyExternalForce(self.body, -1, force, com, pb.WORLD_FRAME, physicsClientId=self.cid)
+        pb.applyExternalTorque(self.body, -1, torque, pb.WORLD_FRAME, physicsClientId=self.cid)
 
     def step(self) -> None:
         pb.stepSimulation(physicsClientId=self.cid)
