@@ -39,6 +39,8 @@ import numpy as np
 
 from landing_contract.airframe import Airframe
 
+from .step_kernels import AERO, aero_wrench
+
 
 @dataclass(frozen=True)
 class RotorAeroParams:
@@ -208,10 +210,28 @@ class RotorAero:
         self._spin = [float(s) for s in af.spin]
         j = np.full(4, af.j_prop + af.j_motor) if j_rotor is None else np.asarray(j_rotor, float)
         self._sj = [s * float(ji) for s, ji in zip(self._spin, j)]   # s_i J_r,i
-        self._v_prev = [None, None, None, None]
+        self.rec = self._record(af)
+        self.reset()
+
+    def _record(self, af: Airframe) -> np.ndarray:
+        """These parameters as the compiled twin's record (`step_kernels.AERO`)."""
+        p, rec = self.p, np.zeros(1, AERO)
+        for name in ("radius", "rho", "mu_cap", "vrs_d", "vrs_sc", "vrs_h", "eps_omega", "flap_gain",
+                     "flap_max", "hub_stiffness", "d_v1", "d_v2", "d_w1", "d_w2", "nr_tol",
+                     "nr_max_iter", "bemt", "flapping", "drag", "gyroscopic"):
+            rec[name] = getattr(p, name)
+        rec["area"] = p.disc_area
+        rec["bc"] = [[b.k1, b.k2, b.k_prof] for b in (self.bc_fwd, self.bc_rev)]
+        rec["k_b"], rec["k_b_rev"], rec["k_tau"], rec["k_tau_rev"] = (
+            self._k_b, self._k_b_rev, self._k_tau, self._k_tau_rev)
+        rec["hubs"], rec["spin"], rec["sj"] = self._hubs, self._spin, self._sj
+        rec["omega_max"], rec["omega_max_rev"] = af.omega_max, af.omega_max_rev
+        return rec
 
     def reset(self) -> None:
-        self._v_prev = [None, None, None, None]
+        self.rec["v_prev"] = np.nan             # no Newton warm start yet
+        self.rec["v_ind"] = 0.0
+        self.rec["omega"] = 0.0
 
     def wrench(self, omega, omega_dot, v_body, w_body, ge_ratio=None) -> AeroResult:
         """Rotor and airframe aerodynamic wrench for one step (see the module docstring).
@@ -222,6 +242,9 @@ class RotorAero:
         computed by `ground_effect.thrust_ratio`, or None. They scale forward thrust only
         (a reverse rotor blows away from the ground); yaw torque keeps the out-of-ground-effect
         induced power (constant power: ground effect buys thrust, not torque).
+
+        This is the readable implementation; `wrench_compiled` (and the plant's step) run its
+        compiled twin, `step_kernels.aero_wrench`. Both keep the warm start in `rec.v_prev`.
         """
         p = self.p
         om = omega.tolist() if hasattr(omega, "tolist") else list(omega)
@@ -235,6 +258,7 @@ class RotorAero:
         fx = fy = 0.0
         tx = ty = tz = 0.0
         r_rot = p.radius
+        v_prev = self.rec["v_prev"][0]
         for i in range(4):
             o = om[i]
             d = 1.0 if o >= 0.0 else -1.0
@@ -247,8 +271,10 @@ class RotorAero:
             if p.bemt:
                 bc = self.bc_fwd if d > 0.0 else self.bc_rev
                 v_climb = d * hvz
-                v, t, _ = induced_velocity(oa, v_climb, v_edge, bc, p, self._v_prev[i])
-                self._v_prev[i] = v
+                guess = float(v_prev[i])
+                v, t, _ = induced_velocity(oa, v_climb, v_edge, bc, p,
+                                           None if math.isnan(guess) else guess)
+                v_prev[i] = v
                 # App. B.2: τ_z,i = [k_prof Ω² + (v_z + v_ind) F/(|Ω| + ε)], reacting on the body
                 q = bc.k_prof * o * o + (v_climb + v) * t / (oa + p.eps_omega)
             else:                                   # Eq. 2 and the static torque coefficients
@@ -263,7 +289,7 @@ class RotorAero:
             vind[i] = v
             yaw[i] = -self._spin[i] * d * q          # reaction opposes the spin s_i sgn(Ω)
             tz += yaw[i]
-            if p.flapping and v_edge > 1e-9 and oa > 0.0:
+            if p.flapping and v_edge > 1e-9 and oa * r_rot > 0.0:   # (subnormal |Ω|: none)
                 # thrust tilt β = flap_gain·μ (capped) away from the edgewise velocity;
                 # the tilted thrust's in-plane part is -|F| β v̂ whatever the thrust sign.
                 kap = p.flap_gain / (oa * r_rot)
@@ -300,3 +326,11 @@ class RotorAero:
             tz -= hd                                 # -e3 dH/dt
         return AeroResult(np.array(thrust), np.array(yaw), np.array(vind),
                           np.array((fx, fy, fz)), np.array((tx, ty, tz)))
+
+    def wrench_compiled(self, omega, omega_dot, v_body, w_body, ge_ratio=None) -> AeroResult:
+        """`wrench`, computed by its compiled twin (`step_kernels.aero_wrench`)."""
+        res = np.empty(18)
+        f8 = lambda x: np.ascontiguousarray(x, dtype=float)     # noqa: E731
+        ge = np.ones(4) if ge_ratio is None else f8(ge_ratio)
+        aero_wrench(f8(omega), f8(omega_dot), f8(v_body), f8(w_body), ge, self.rec, res)
+        return AeroResult(res[0:4], res[4:8], res[8:12], res[12:15], res[15:18])

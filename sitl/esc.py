@@ -6,7 +6,8 @@ Signal path per rotor, once per physics step:
     2nd-order Butterworth (f_c,i, exact ZOH) ─▶ + vibration ─▶ Ω_i
 
 `step` returns Ω_i; `omega_dot` is the filter's own (noise-free) state derivative, which is
-what the gyroscopic reaction of Eq. A12 should see.
+what the gyroscopic reaction of Eq. A12 should see. `Esc.step_reference` is the readable
+implementation of one step; `Esc.step` runs its compiled twin (sitl/step_kernels.py).
 """
 from __future__ import annotations
 
@@ -16,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from landing_contract.airframe import Airframe
+
+from .step_kernels import ESC, esc_step
 
 
 @dataclass(frozen=True)
@@ -77,7 +80,16 @@ def kasdin_pink_ar(order: int) -> tuple[np.ndarray, float]:
 
 
 class Esc:
-    """Four ESC + motor channels. All randomness (tolerances, vibration) comes from `rng`."""
+    """Four ESC + motor channels. All randomness (tolerances, vibration) comes from `rng`.
+
+    The state lives in a structured record (`step_kernels.ESC`) and flat arrays, shared by the
+    two implementations of one step: `step` runs the compiled `step_kernels.esc_step`,
+    `step_reference` is its readable twin, the one this module's docstring explains. The
+    vibration's normal draws come from `rng` in blocks (the same stream as one draw of four
+    per step: numpy's Generator keeps no state between draws but the bit generator's).
+    """
+
+    DRAW_BLOCK = 1024                 # steps of normal draws fetched at once
 
     def __init__(self, params: EscParams | None = None, airframe: Airframe | None = None,
                  rng: np.random.Generator | None = None):
@@ -93,60 +105,85 @@ class Esc:
         self.omega_max_rev = af.omega_max_rev * (1.0 + tol[1])   # reverse magnitude
         self.j_rotor = j_nom * (1.0 + tol[2])
         self.tau_max = tau_max
-        self._acc = (tau_max / self.j_rotor).tolist()            # τ_max/J_r,i
-        self._wmax = self.omega_max.tolist()
-        self._wmax_rev = self.omega_max_rev.tolist()
-        self._ar, self._ar_sigma = kasdin_pink_ar(p.pink_order)
+        self.rec = rec = np.zeros(1, ESC)
+        rec["acc"] = tau_max / self.j_rotor                      # τ_max/J_r,i
+        rec["wmax"], rec["wmax_rev"] = self.omega_max, self.omega_max_rev
+        rec["eta"], rec["pink_sigma"], rec["harmonic_amp"] = p.eta_brake, p.pink_sigma, p.harmonic_amp
+        rec["slew"], rec["filt"], rec["noise"] = p.slew, p.filter, p.noise
+        self.ar, ar_sigma = kasdin_pink_ar(p.pink_order)
+        rec["ar_sigma"] = ar_sigma
+        self.normals = np.zeros(0)
+        self._left = 0                 # steps of draws left in `normals`
         self.reset()
 
     def reset(self, omega=None) -> None:
         """Hold every stage at `omega` (default 0: motors stopped)."""
-        w0 = [0.0] * 4 if omega is None else [float(x) for x in omega]
-        self._r = list(w0)             # slew-limited signal
-        self._y = list(w0)             # filter output
-        self._yd = [0.0] * 4           # filter output rate
-        self._out = list(w0)           # with vibration
-        self._phase = [0.0] * 4
-        n = self.p.pink_order
-        self._hist = np.zeros((4, 2 * n))
-        self._pos = 0
-        self._w0 = w0
+        w0 = np.zeros(4) if omega is None else np.asarray(omega, dtype=float)
+        rec = self.rec
+        for name in ("r", "y", "out"):
+            rec[name] = w0
+        rec["yd"] = rec["phase"] = 0.0
+        self.hist = np.zeros((4, 2 * self.p.pink_order))
+        rec["pos"] = 0
+        self._w0 = w0.copy()
         self._dt = None                # the next step refills the delay ring with w0
 
     def _configure(self, dt: float) -> None:
         self._dt = dt
         n = int(round(self.p.tau_delay / dt)) if self.p.delay else 0
-        self._ring = [list(self._w0) for _ in range(n)]
-        self._ring_i = 0
-        self._phi = [butterworth_zoh(f, dt) for f in self.cutoff_hz.tolist()]
+        self.ring = np.tile(self._w0, (n, 1))
+        self.rec["ring_i"] = 0
+        self.rec["phi"] = [butterworth_zoh(f, dt) for f in self.cutoff_hz.tolist()]
+
+    def prepare(self, dt: float) -> None:
+        """Before a step of length dt: configure for dt, fetch the next block of draws."""
+        if dt != self._dt:
+            self._configure(dt)
+        if self.p.noise:
+            if self._left == 0:
+                self.normals = self._rng.standard_normal(4 * self.DRAW_BLOCK)
+                self.rec["draw_i"] = 0
+                self._left = self.DRAW_BLOCK
+            self._left -= 1
 
     @property
     def omega(self) -> np.ndarray:
-        return np.array(self._out)
+        return self.rec["out"][0].copy()
 
     @property
     def omega_dot(self) -> np.ndarray:
-        return np.array(self._yd)
+        return self.rec["yd"][0].copy()
 
     def step(self, omega_cmd, dt: float) -> np.ndarray:
         """Advance one step of length dt [s]; returns the rotor speeds Ω (4,) [rad/s] at its end.
 
+        Compiled (`step_kernels.esc_step`); the equations are those of `step_reference`.
+        """
+        self.prepare(dt)
+        out = np.empty(8)
+        esc_step(np.asarray(omega_cmd, dtype=float), self.rec, self.hist, self.ar, self.ring,
+                 self.normals, dt, out)
+        return out[:4]
+
+    def step_reference(self, omega_cmd, dt: float) -> np.ndarray:
+        """Advance one step of length dt [s]; returns the rotor speeds Ω (4,) [rad/s] at its end.
+
         A command given at call k first moves the motor in call k + τ_d/dt (transport delay).
         """
-        if dt != self._dt:
-            self._configure(dt)
-        p = self.p
-        cmd = omega_cmd.tolist() if hasattr(omega_cmd, "tolist") else [float(x) for x in omega_cmd]
-        ring = self._ring
-        if ring:                                        # transport delay τ_d
-            i = self._ring_i
-            u = ring[i]
+        self.prepare(dt)
+        p, e = self.p, self.rec[0]
+        cmd = [float(x) for x in omega_cmd]
+        ring = self.ring
+        if len(ring):                                   # transport delay τ_d
+            i = int(e["ring_i"])
+            u = ring[i].tolist()
             ring[i] = cmd
-            self._ring_i = (i + 1) % len(ring)
+            e["ring_i"] = (i + 1) % len(ring)
         else:
             u = cmd
-        r, y, yd = self._r, self._y, self._yd
-        acc, wmax, wmax_rev, eta = self._acc, self._wmax, self._wmax_rev, p.eta_brake
+        r, y, yd = e["r"].tolist(), e["y"].tolist(), e["yd"].tolist()
+        acc, wmax, wmax_rev = e["acc"].tolist(), e["wmax"].tolist(), e["wmax_rev"].tolist()
+        eta, phi = p.eta_brake, e["phi"].tolist()
         slew, filt = p.slew, p.filter
         for k in range(4):
             uk = u[k]
@@ -169,7 +206,7 @@ class Esc:
                     du = -lim
             rn = rk + du
             if filt:
-                p11, p12, p21, p22, g1, g2 = self._phi[k]
+                p11, p12, p21, p22, g1, g2 = phi[k]
                 yk, ydk = y[k], yd[k]
                 y[k] = p11 * yk + p12 * ydk + g1 * rn
                 yd[k] = p21 * yk + p22 * ydk + g2 * rn
@@ -177,28 +214,40 @@ class Esc:
                 y[k] = rn
                 yd[k] = du / dt
             r[k] = rn
-        out = self._out
         if p.noise:
             pink = self._pink()
-            ph = self._phase
+            ph = e["phase"].tolist()
             sp, ah, two_pi = p.pink_sigma, p.harmonic_amp, 2.0 * math.pi
+            out = [0.0] * 4
             for k in range(4):
                 yk = y[k]
                 ph[k] = math.fmod(ph[k] + yk * dt, two_pi)   # ∫Ω dt, the rotor angle
                 wm = wmax[k] if yk >= 0.0 else wmax_rev[k]
                 q = yk / wm
                 out[k] = yk + (1.0 + 3.0 * q * q) * (sp * pink[k] + ah * math.sin(ph[k]))
+            e["phase"] = ph
         else:
-            out[:] = y
+            out = list(y)
+        e["r"], e["y"], e["yd"], e["out"] = r, y, yd, out
         return np.array(out)
 
     def _pink(self) -> list[float]:
-        """One unit-variance sample per rotor of the AR(p) pink process."""
+        """One unit-variance sample per rotor of the AR(p) pink process (Kasdin):
+        x_t = w_t − Σ_k a_k x_{t−k}, the sum taken newest first."""
+        e, hist, a = self.rec[0], self.hist, self.ar.tolist()
         n = self.p.pink_order
-        pos = self._pos
-        x = self._rng.standard_normal(4) - self._hist[:, pos:pos + n] @ self._ar
+        pos, j0 = int(e["pos"]), int(e["draw_i"])
+        x = []
+        for k in range(4):
+            past = hist[k, pos:pos + n].tolist()           # newest first
+            acc = 0.0
+            for j in range(n):
+                acc += past[j] * a[j]
+            x.append(float(self.normals[j0 + k]) - acc)
+        e["draw_i"] = j0 + 4
         pos = (pos - 1) % n                              # newest first in hist[:, pos:pos+n]
-        self._hist[:, pos] = x
-        self._hist[:, pos + n] = x
-        self._pos = pos
-        return (x / self._ar_sigma).tolist()
+        hist[:, pos] = x
+        hist[:, pos + n] = x
+        e["pos"] = pos
+        sigma = float(e["ar_sigma"])
+        return [xk / sigma for xk in x]

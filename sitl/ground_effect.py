@@ -3,6 +3,14 @@
 `rotor_heights` casts one ray per rotor hub along −body z with a single
 `pybullet.rayTestBatch` call; `thrust_ratio` turns the heights into the factor of Eq. A15
 that `aero.RotorAero.wrench` applies to forward thrust.
+
+The world below the vehicle is known: the ground plane z = 0 and the finite platform box.
+`plane_height` computes the same height in closed form where the ray provably hits one of
+them (it misses the platform box grown by a margin and meets the ground, or it enters the
+platform's top face from above inside its rectangle shrunk by that margin, the ground not
+before it), and says "unknown" otherwise (side faces, edges, a hub below the top plane, a hit
+within the margin of the ray's end): there the plant falls back to the ray cast, which stays
+the reference in tests. `step_kernels.plane_heights` is its compiled twin.
 """
 from __future__ import annotations
 
@@ -68,3 +76,62 @@ def rotor_heights(client_id: int, hub_world, down_world, max_range: float,
                                  collisionFilterMask=collision_filter_mask,
                                  physicsClientId=client_id)
     return np.array([hit[2] * max_range if hit[0] >= 0 else np.inf for hit in hits])
+
+
+def plane_height(hub, down, g) -> tuple[float, bool]:
+    """Distance from `hub` along `down` to the ground or the platform, when provable.
+
+    hub: (3,) [m]; down: (3,) unit vector; g: a `step_kernels.GEOMETRY` record (the platform's
+    centre, axes t1, t2, n and half extents, the top face's centre, the ray's length and the
+    margin). Returns (height, known): (inf, True) when the ray provably hits nothing within
+    range, (inf, False) when only the ray cast can tell.
+    """
+    hx, hy, hz = (float(x) for x in hub)
+    dx, dy, dz = (float(x) for x in down)
+    L, eps = float(g["max_range"]), float(g["margin"])
+    c, half = g["center"].tolist(), g["half"].tolist()
+    axes = (g["t1"].tolist(), g["t2"].tolist(), g["n"].tolist())
+    ox, oy, oz = hx - c[0], hy - c[1], hz - c[2]
+    t_in, t_out, misses = 0.0, L, False          # slab test against the grown box
+    for e, h_ax in zip(axes, half):
+        o_l = ox * e[0] + oy * e[1] + oz * e[2]
+        d_l = dx * e[0] + dy * e[1] + dz * e[2]
+        lim = h_ax + eps
+        if abs(d_l) < 1e-300:
+            misses = misses or abs(o_l) > lim
+            continue
+        ta, tb = sorted(((-lim - o_l) / d_l, (lim - o_l) / d_l))
+        t_in, t_out = max(t_in, ta), min(t_out, tb)
+    if misses or t_in > t_out:                   # only the ground plane z = 0 remains
+        if hz <= eps:
+            return math.inf, False
+        if dz >= 0.0:
+            return math.inf, True
+        return _within_range(-hz / dz, L, eps)
+    tc, n = g["top_center"].tolist(), axes[2]
+    s0 = (hx - tc[0]) * n[0] + (hy - tc[1]) * n[1] + (hz - tc[2]) * n[2]   # above the top face
+    dn = dx * n[0] + dy * n[1] + dz * n[2]
+    if s0 <= eps or dn >= 0.0:
+        return math.inf, False
+    t = s0 / -dn
+    px, py, pz = hx + t * dx - tc[0], hy + t * dy - tc[1], hz + t * dz - tc[2]
+    u = px * axes[0][0] + py * axes[0][1] + pz * axes[0][2]
+    w = px * axes[1][0] + py * axes[1][1] + pz * axes[1][2]
+    if abs(u) >= half[0] - eps or abs(w) >= half[1] - eps or pz + tc[2] <= eps:
+        return math.inf, False                   # near an edge, or the face below ground
+    return _within_range(t, L, eps)
+
+
+def _within_range(t: float, length: float, eps: float) -> tuple[float, bool]:
+    """A hit at t along a ray of `length`: (t, True) inside, (inf, True) beyond, unknown near."""
+    if t < length - eps:
+        return t, True
+    if t > length + eps:
+        return math.inf, True
+    return math.inf, False
+
+
+def plane_heights(hubs, down, g) -> tuple[np.ndarray, np.ndarray]:
+    """`plane_height` for each of the (4, 3) hubs: heights (4,) and whether each is known."""
+    res = [plane_height(h, down, g) for h in hubs]
+    return np.array([h for h, _ in res]), np.array([k for _, k in res])

@@ -42,10 +42,10 @@ import pybullet as pb
 
 from landing_contract.airframe import GRAVITY, Airframe, speed_from_command
 from landing_contract.hil import SensorSample
-from landing_contract.linalg import cross3, matrix_to_quat
-from landing_contract.scenario import PLANT_EFFECTS
+from landing_contract.linalg import cross3, matrix_to_quat, quat_to_matrix
+from landing_contract.scenario import PLANT_EFFECTS, PLATFORM_THICKNESS
 
-from . import ground_effect, perturbation
+from . import ground_effect, perturbation, step_kernels as sk
 from .aero import RotorAero, RotorAeroParams
 from .esc import Esc, EscParams
 from .link import DelayLine
@@ -97,7 +97,11 @@ def effects_of(plant_cfg: dict) -> dict[str, bool]:
 
 @dataclass
 class State:
-    """Snapshot of the truth after a step (what sensors and the bus read)."""
+    """Snapshot of the truth after a step (what sensors and the bus read).
+
+    The arrays are views of one state vector `vec` (layout `step_kernels.STATE_FIELDS`), a
+    fresh one per step, so a state kept from an earlier step does not change.
+    """
 
     t: float
     p: np.ndarray
@@ -108,6 +112,97 @@ class State:
     a: np.ndarray            # acceleration of the body origin over the last step, world
     w_dot: np.ndarray
     contacts: Contacts
+    f_b: np.ndarray          # specific force of the body origin, body axes (what an IMU feels)
+    vec: np.ndarray
+    unknown_heights: int     # ground-effect heights the planes could not give (ray cast them)
+
+    @classmethod
+    def of(cls, t: float, vec: np.ndarray, unknown: int, contacts_of) -> "State":
+        sl = sk.STATE_SLICES
+        R = vec[sl["R"]].reshape(3, 3)
+        p = vec[sl["p"]]
+        return cls(t, p, R, vec[sl["q"]], vec[sl["v"]], vec[sl["w"]], vec[sl["a"]],
+                   vec[sl["w_dot"]], contacts_of(R, p), vec[sl["f_b"]], vec, unknown)
+
+
+def geometry_record(world: World, hubs_b: np.ndarray, max_range: float,
+                    margin: float = 1e-6) -> np.ndarray:
+    """The body frame and the planes below it as the kernels' record (`step_kernels.GEOMETRY`)."""
+    g = np.zeros(1, sk.GEOMETRY)
+    g["R_inertial"], g["com_offset"], g["hubs"] = world._R_inertial, world.plant.com_offset, hubs_b
+    R = world.platform_R
+    g["t1"], g["t2"], g["n"] = R[:, 0], R[:, 1], R[:, 2]
+    lx, ly = world.cfg["platform_size"]
+    g["half"] = (lx / 2, ly / 2, PLATFORM_THICKNESS / 2)
+    g["center"], g["top_center"] = world.platform_center, world.top_center
+    g["max_range"], g["margin"], g["gravity"] = max_range, margin, GRAVITY
+    return g
+
+
+def body_state_reference(raw, prev, dt: float, with_heights: bool, g) -> tuple[np.ndarray, int]:
+    """The state vector (layout `step_kernels.STATE_FIELDS`) from PyBullet's raw read.
+
+    raw (13,): `World.read_state`; prev: the previous state vector, or empty (a = ω̇ = 0);
+    g: `geometry_record`. The body frame's origin O is the nominal CoM: R = R_in R_inertialᵀ,
+    p = c − R p_c, v = v_c − ω × (R p_c), ω_b = Rᵀ ω, a and ω̇ the differences over the step,
+    f_b = Rᵀ (a + g e3), v_xy the horizontal speed, and the ground-effect heights against the
+    planes (`ground_effect.plane_heights`). Returns (vector, number of unknown heights).
+    `step_kernels.body_state` is its compiled twin.
+    """
+    raw = [float(x) for x in raw]
+    Ri = quat_to_matrix((raw[6], raw[3], raw[4], raw[5])).tolist()
+    Rn = g["R_inertial"][0].tolist()
+    R = [[Ri[i][0] * Rn[j][0] + Ri[i][1] * Rn[j][1] + Ri[i][2] * Rn[j][2] for j in range(3)]
+         for i in range(3)]
+    c = g["com_offset"][0].tolist()
+    rc = [R[i][0] * c[0] + R[i][1] * c[1] + R[i][2] * c[2] for i in range(3)]
+    wx, wy, wz = raw[10:13]
+    p = [raw[i] - rc[i] for i in range(3)]
+    v = [raw[7] - (wy * rc[2] - wz * rc[1]), raw[8] - (wz * rc[0] - wx * rc[2]),
+         raw[9] - (wx * rc[1] - wy * rc[0])]
+    w = [R[0][i] * wx + R[1][i] * wy + R[2][i] * wz for i in range(3)]
+    q = matrix_to_quat(np.array(R)).tolist()
+    if len(prev) == 0:
+        a, w_dot = [0.0] * 3, [0.0] * 3
+    else:
+        pv, pw = prev[sk.STATE_SLICES["v"]].tolist(), prev[sk.STATE_SLICES["w"]].tolist()
+        a = [(v[i] - pv[i]) / dt for i in range(3)]
+        w_dot = [(w[i] - pw[i]) / dt for i in range(3)]
+    ax, ay, az = a[0], a[1], a[2] + float(g["gravity"][0])
+    f_b = [R[0][i] * ax + R[1][i] * ay + R[2][i] * az for i in range(3)]
+    h, known = [math.inf] * 4, [True] * 4
+    if with_heights:
+        down = [-R[0][2], -R[1][2], -R[2][2]]
+        hubs = [[p[i] + R[i][0] * r[0] + R[i][1] * r[1] + R[i][2] * r[2] for i in range(3)]
+                for r in g["hubs"][0].tolist()]
+        h, known = (x.tolist() for x in ground_effect.plane_heights(hubs, down, g[0]))
+    vec = (p + sum(R, []) + q + v + w + a + w_dot + f_b + h + [1.0 if k else 0.0 for k in known]
+           + raw[0:3] + [math.sqrt(v[0] * v[0] + v[1] * v[1])])
+    return np.array(vec), sum(not k for k in known)
+
+
+def rotor_wrench_reference(thrust, force_b, torque_b, s: State, hubs_b) -> tuple[list, list]:
+    """The step's wrench as one world force at the CoM c and one world torque about it.
+
+    Thrust F_i along body z at hub i, the body force f_b at O and the body torque τ_b:
+    F = Σ F_i R e3 + R f_b, τ = R τ_b + (O − c) × R f_b + Σ (hub_i − c) × F_i R e3 (the
+    same wrench PyBullet would sum from each force at its point). Compiled in `rotor_step`.
+    """
+    R, o, com = s.R.tolist(), s.p.tolist(), s.vec[sk.STATE_SLICES["com"]].tolist()
+    fb, tb = [float(x) for x in force_b], [float(x) for x in torque_b]
+    fw = [R[i][0] * fb[0] + R[i][1] * fb[1] + R[i][2] * fb[2] for i in range(3)]
+    tw = [R[i][0] * tb[0] + R[i][1] * tb[1] + R[i][2] * tb[2] for i in range(3)]
+    oc = [o[i] - com[i] for i in range(3)]
+    F = list(fw)
+    T = [tw[0] + (oc[1] * fw[2] - oc[2] * fw[1]), tw[1] + (oc[2] * fw[0] - oc[0] * fw[2]),
+         tw[2] + (oc[0] * fw[1] - oc[1] * fw[0])]
+    z = [R[0][2], R[1][2], R[2][2]]
+    for r, t in zip(hubs_b.tolist(), [float(x) for x in thrust]):
+        rx, ry, rz = (oc[i] + R[i][0] * r[0] + R[i][1] * r[1] + R[i][2] * r[2] for i in range(3))
+        f0, f1, f2 = z[0] * t, z[1] * t, z[2] * t
+        F = [F[0] + f0, F[1] + f1, F[2] + f2]
+        T = [T[0] + (ry * f2 - rz * f1), T[1] + (rz * f0 - rx * f2), T[2] + (rx * f1 - ry * f0)]
+    return F, T
 
 
 class VehicleModel:
@@ -143,11 +238,21 @@ class VehicleModel:
         self.switches = LimitSwitches()
         self.omega = np.zeros(4)
         self.thrust = np.zeros(4)
-        self._v_ind = np.zeros(4)
         self._legs_b = af.leg_positions()
         self._hubs_b = af.rotor_positions()
         self.zmp = None
         self.mu_lugre = None
+        a = self.aero.rec
+        a["ge_on"], a["h_floor_over_r"], a["esc_on"] = self.ge.enabled, self.ge.h_floor_over_r, self.esc is not None
+        if self.esc is not None:
+            self.esc._configure(dt)
+            e = self.esc
+            self._esc_args = (e.rec, e.hist, e.ar, e.ring)
+        else:
+            self._esc_args = (np.zeros(1, sk.ESC), np.zeros((4, 2)), np.zeros(1), np.zeros((0, 4)))
+        self.geometry = geometry_record(self.world, self._hubs_b, self.ge.max_range)
+        self._raw = np.empty(13)
+        self._no_prev = np.empty(0)
         self.state = self._snapshot(0.0, None)
 
     # -- set-up -------------------------------------------------------------------------------
@@ -169,14 +274,14 @@ class VehicleModel:
 
     # -- state --------------------------------------------------------------------------------
     def _snapshot(self, t: float, prev: State | None) -> State:
+        """One state read, converted by the compiled `step_kernels.body_state`
+        (twin: `body_state_reference`), and one contact read."""
         w = self.world
-        p, R = w.pose()
-        v, om = w.velocities(R)
-        if prev is None:
-            a, w_dot = np.zeros(3), np.zeros(3)
-        else:
-            a, w_dot = (v - prev.v) / self.dt, (om - prev.w) / self.dt
-        return State(t, p, R, matrix_to_quat(R), v, om, a, w_dot, w.contacts(R, p))
+        w.read_state(self._raw)
+        vec = np.empty(sk.STATE_SIZE)
+        unknown = sk.body_state(self._raw, self._no_prev if prev is None else prev.vec, self.dt,
+                                self.ge.enabled, self.geometry, vec)
+        return State.of(t, vec, unknown, w.contacts)
 
     def place_on_platform(self, offset_xy=(0.0, 0.0)) -> None:
         self.world.place_on_platform(offset_xy)
@@ -186,7 +291,7 @@ class VehicleModel:
     def sense(self) -> SensorSample:
         """The sample of the current state: delayed, noisy IMU and estimator, switches."""
         s, dt = self.state, self.dt
-        f_true = s.R.T @ (s.a + np.array([0.0, 0.0, GRAVITY]))      # specific force, body
+        f_true = s.f_b                                               # specific force, body
         acc, gyro = self.imu.sample(f_true, s.w, dt)
         pe, ve, qe, we = self.estimator.sample(s.p, s.v, s.q, s.w)
         self.est_delay.push(s.t, (pe, ve, qe, we))
@@ -201,29 +306,66 @@ class VehicleModel:
     _est_last = (np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
 
     # -- one physics step ---------------------------------------------------------------------
+    def _ray_heights(self, s: State) -> None:
+        """The ray cast (the reference) where the planes cannot tell the height for sure."""
+        sl = sk.STATE_SLICES
+        hubs = s.p + self._hubs_b @ s.R.T
+        h = ground_effect.rotor_heights(self.world.cid, hubs, -s.R[:, 2], self.ge.max_range,
+                                        collision_filter_mask=~VEHICLE_GROUP)
+        known = s.vec[sl["h_known"]] > 0.5
+        s.vec[sl["h"]] = np.where(known, s.vec[sl["h"]], h)
+        s.vec[sl["h_known"]] = 1.0
+        s.unknown_heights = 0
+
     def step(self, command: np.ndarray, armed: bool) -> None:
-        s, dt, af, world = self.state, self.dt, self.airframe, self.world
+        """One 1 ms step: ESC, A15, aero and the world wrench in the compiled
+        `step_kernels.rotor_step` (twin: `step_reference`), then the solver step."""
+        s = self.state
+        if s.unknown_heights:
+            self._ray_heights(s)
+        if self.esc is not None:
+            self.esc.prepare(self.dt)
+            normals = self.esc.normals
+        else:
+            normals = self._no_prev
+        res = np.empty(sk.ROTOR_SIZE)
+        sk.rotor_step(np.asarray(command, dtype=float), bool(armed), s.vec, *self._esc_args, normals,
+                      self.aero.rec, self.dt, res)
+        self._advance(s, res)
+
+    def step_reference(self, command: np.ndarray, armed: bool) -> None:
+        """`step` in plain Python, the equations of each effect in its readable form."""
+        s, dt, af, a = self.state, self.dt, self.airframe, self.aero.rec
+        if s.unknown_heights:
+            self._ray_heights(s)
         omega_cmd = speed_from_command(command, af) if armed else np.zeros(4)
         if self.esc is not None:
-            omega = self.esc.step(omega_cmd, dt)
+            omega = self.esc.step_reference(omega_cmd, dt)
             omega_dot = self.esc.omega_dot
         else:
-            omega, omega_dot = omega_cmd, (omega_cmd - self.omega) / dt
-        self.omega = omega
-        v_body = s.R.T @ s.v
+            omega, omega_dot = omega_cmd, (omega_cmd - a["omega"][0]) / dt
+        a["omega"] = omega
         ge = None
         if self.ge.enabled:
-            hubs = s.p + self._hubs_b @ s.R.T
-            h = ground_effect.rotor_heights(world.cid, hubs, -s.R[:, 2], self.ge.max_range,
-                                            collision_filter_mask=~VEHICLE_GROUP)
-            ge = ground_effect.thrust_ratio(h, self.aero.p.radius, self._v_ind,
-                                            math.hypot(s.v[0], s.v[1]), self.ge.h_floor_over_r)
-        res = self.aero.wrench(omega, omega_dot, v_body, s.w, ge)
-        self.thrust, self._v_ind = res.thrust, res.v_ind
-        world.apply_rotor_wrench(res.thrust, np.zeros(4), s.R, s.p, force_b=res.force_body,
-                                 torque_b=res.torque_body)
+            sl = sk.STATE_SLICES
+            ge = ground_effect.thrust_ratio(s.vec[sl["h"]], self.aero.p.radius, a["v_ind"][0],
+                                            float(s.vec[sl["v_xy"]][0]), self.ge.h_floor_over_r)
+        R, v = s.R.tolist(), s.v.tolist()
+        v_body = [R[0][i] * v[0] + R[1][i] * v[1] + R[2][i] * v[2] for i in range(3)]
+        r = self.aero.wrench(omega, omega_dot, v_body, s.w, ge)
+        a["v_ind"] = r.v_ind
+        force, torque = rotor_wrench_reference(r.thrust, r.force_body, r.torque_body, s, self._hubs_b)
+        self._advance(s, np.concatenate([omega, omega_dot, r.thrust, r.v_ind, force, torque]))
+
+    def _advance(self, s: State, res: np.ndarray) -> None:
+        """Apply the step's wrench (`res`, layout `step_kernels.ROTOR_FIELDS`), step the solver,
+        read the new state, and set the next step's friction bound."""
+        sl = sk.STATE_SLICES
+        self.omega, self.thrust = res[0:4], res[8:12]
+        world = self.world
+        world.apply_wrench(res[16:19].tolist(), res[19:22].tolist(), s.vec[sl["com"]].tolist())
         world.step()
-        self.state = self._snapshot(s.t + dt, s)
+        self.state = self._snapshot(s.t + self.dt, s)
         if self.lugre is not None:
             self._apply_lugre(self.state)
 
