@@ -7,7 +7,10 @@ sensors included: exactly what the vehicle process does per step, without its so
 phases: hovering in free flight under a fixed hover command, and resting in contact on a 20°
 high-friction incline under full reverse thrust (the baseline's touchdown command: contacts,
 LuGre and ground effect all active). Prints the median and p99 µs per step for each
-configuration and its ratio to the all-on cost, then (with --profile) where the time goes.
+configuration and its ratio to the all-on cost, then where the all-on contact step's time goes
+part by part (each part timed alone on the resting vehicle: the PyBullet calls, the kernels and
+the Python effects around them), this machine's pure-Python speed (as benchmarks.control_cycle
+prints it, to compare figures across machines) and, with --profile, a cProfile of the step.
 Figures only; nothing is asserted.
 """
 from __future__ import annotations
@@ -25,7 +28,11 @@ from landing_contract.airframe import NOMINAL, command_from_speed
 from landing_contract.hil import sensor_messages
 from landing_contract.mavudp import MavUdp
 from landing_contract.scenario import PLANT_EFFECTS, defaults, merge
-from sitl.plant import VehicleModel
+from sitl import step_kernels as sk
+from sitl.plant import State, VehicleModel
+from sitl.zmp_truth import true_zmp
+
+from .control_cycle import machine_reference
 
 
 def scenario(effects: dict) -> dict:
@@ -72,6 +79,51 @@ def io_cost(steps: int) -> float:
     return dt
 
 
+def parts(steps: int) -> list[tuple[str, float]]:
+    """Median µs of each part of the all-on contact step, each repeated alone on the state of a
+    vehicle resting on the incline under full reverse thrust."""
+    import pybullet as pb
+    m = VehicleModel(scenario({}))
+    m.place_on_platform()
+    u = np.full(4, -1.0)
+    for _ in range(300):
+        m.sense(), m.step(u, True)
+    s, w, pl = m.state, m.world, m.world.plant
+    raw, vec, res = np.empty(13), np.empty(sk.STATE_SIZE), np.empty(sk.ROTOR_SIZE)
+    esc = m.esc
+    com = s.vec[sk.STATE_SLICES["com"]].tolist()
+    snap = pb.saveState(physicsClientId=w.cid)
+    items = [
+        ("stepSimulation (PyBullet)", lambda: (pb.restoreState(snap, physicsClientId=w.cid), w.step())),
+        ("  restoreState alone (subtract)", lambda: pb.restoreState(snap, physicsClientId=w.cid)),
+        ("state read (2 PyBullet calls)", lambda: w.read_state(raw)),
+        ("body_state kernel", lambda: sk.body_state(raw, s.vec, m.dt, True, m.geometry, vec)),
+        ("State views", lambda: State.of(s.t, vec, 0, lambda R, p: None)),
+        ("contacts() (getContactPoints +)", lambda: w.contacts(s.R, s.p)),
+        ("  getContactPoints alone", lambda: pb.getContactPoints(bodyA=w.body, physicsClientId=w.cid)),
+        ("ESC draws (prepare)", lambda: esc.prepare(m.dt)),
+        ("rotor_step kernel", lambda: sk.rotor_step(u, True, s.vec, esc.rec, esc.hist, esc.ar, esc.ring,
+                                                    esc.normals, m.aero.rec, m.dt, res)),
+        ("apply_wrench (2 PyBullet calls)", lambda: w.apply_wrench(res[16:19].tolist(), res[19:22].tolist(), com)),
+        ("LuGre (_apply_lugre)", lambda: m._apply_lugre(s)),
+        ("sense()", m.sense),
+        ("  IMU", lambda: m.imu.sample(s.f_b, s.w, m.dt)),
+        ("  estimator noise", lambda: m.estimator.sample(s.p, s.v, s.q, s.w)),
+        ("  true ZMP", lambda: true_zmp(pl.mass, pl.inertia, pl.com_offset, s.w, s.w_dot, s.f_b, m.thrust,
+                                        m.airframe.arm, m.airframe.h_com)),
+    ]
+    out, clock = [], time.perf_counter
+    for label, f in items:
+        t = np.empty(steps)
+        for k in range(steps):
+            t0 = clock()
+            f()
+            t[k] = clock() - t0
+        out.append((label, float(np.median(t)) * 1e6))
+    m.close()
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=3000)
@@ -91,6 +143,12 @@ def main(argv=None) -> int:
             row.append(f"{med:12.1f} / {p99:8.1f}   {med / base[phase]:6.2f}")
         print(f"{label:28s} {row[0]:>36s} {row[1]:>33s}")
     print(f"MAVLink packing of the per-step sensor datagram: {io_cost(a.steps):.1f} us")
+    print("\nwhere the all-on contact step's time goes (each part alone, median [us]):")
+    for label, us in parts(a.steps):
+        print(f"  {label:34s} {us:7.1f}")
+    py_ns, np_us = machine_reference()
+    print(f"this machine: {py_ns:.1f} ns per pure-Python multiply-add, {np_us:.2f} us per "
+          f"30x30 numpy matrix-vector product (to compare figures measured on other machines)")
     if a.profile:
         prof = cProfile.Profile()
         prof.runcall(run, {}, a.steps, "contact")

@@ -9,7 +9,7 @@ so users can ablate the plant as well as the controller:
 | perturbation | `perturbation.draw` (App. A, §3.1.1) | the nominal airframe |
 | esc | `esc.Esc` (App. E, A24) | rotor speed = command |
 | bemt, flapping, drag, gyroscopic | `aero.RotorAero` (App. B.2, A12–A14) | Eq. 2 thrust, k_τΩ² yaw |
-| ground_effect | `ground_effect` (A15), batched ray casts | no ground effect |
+| ground_effect | `ground_effect` (A15), heights against the known planes (ray casts where unsure) | no ground effect |
 | lugre | `lugre.LuGre` (Eq. 4) | Bullet's Coulomb friction at μ_s |
 | imu | `sensors.Imu` (noise, bias walk, low-pass, 2 ms delay) | ideal IMU |
 | estimator_noise | `sensors.EstimatorNoise` + 2 ms delay (§3.1.1) | true state |
@@ -28,11 +28,16 @@ LCP resolves normal and tangential contact together, implicitly, and LuGre decid
 friction there is (presliding, stiction, Stribeck drop to μ_k): friction is counted once. With
 `lugre` off, Bullet's Coulomb friction at μ_s (pyramid) acts alone.
 
+Compiled step: the state read, ESC, aero, A15 and the wrench run as the kernels of
+`step_kernels` (two calls a step); `body_state_reference` and `VehicleModel.step_reference` are
+their readable twins, equal to them bit for bit (tests/unit/test_step_kernels.py).
+
 Random sources: one `SeedSequence(seed)` spawns an independent stream per effect, so switching
 one effect off does not change the draws of the others.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -48,7 +53,6 @@ from landing_contract.scenario import PLANT_EFFECTS, PLATFORM_THICKNESS
 from . import ground_effect, perturbation, step_kernels as sk
 from .aero import RotorAero, RotorAeroParams
 from .esc import Esc, EscParams
-from .link import DelayLine
 from .lugre import LuGre, LuGreParams
 from .sensors import EstimatorNoise, EstimatorNoiseParams, Imu, ImuParams, LimitSwitches
 from .world import Contacts, Plant, World
@@ -123,6 +127,25 @@ class State:
         p = vec[sl["p"]]
         return cls(t, p, R, vec[sl["q"]], vec[sl["v"]], vec[sl["w"]], vec[sl["a"]],
                    vec[sl["w_dot"]], contacts_of(R, p), vec[sl["f_b"]], vec, unknown)
+
+
+class FixedDelay:
+    """`link.DelayLine` with no jitter, loss or duplication, for values pushed in time order:
+    the same due times (t + delay, due at now + 1e-9), kept in a FIFO instead of a sorted list."""
+
+    def __init__(self, delay: float):
+        self.delay = delay
+        self._due: collections.deque = collections.deque()
+
+    def push(self, t_sent: float, value) -> None:
+        self._due.append((t_sent + self.delay, value))
+
+    def pop_due(self, now: float, eps: float = 1e-9):
+        """The newest value whose due time has come (older due ones are superseded), or None."""
+        due, out, limit = self._due, None, now + eps
+        while due and due[0][0] <= limit:
+            out = due.popleft()[1]
+        return out
 
 
 def geometry_record(world: World, hubs_b: np.ndarray, max_range: float,
@@ -234,7 +257,7 @@ class VehicleModel:
         self.imu = Imu(imu if eff["imu"] else
                        dataclasses.replace(imu, noise=False, bias=False, lpf=False, delayed=False), rng[2])
         self.estimator = EstimatorNoise(params_of(pc, "estimator", noise=eff["estimator_noise"]), rng[3])
-        self.est_delay = DelayLine(ESTIMATOR_DELAY if eff["estimator_noise"] else 0.0)
+        self.est_delay = FixedDelay(ESTIMATOR_DELAY if eff["estimator_noise"] else 0.0)
         self.switches = LimitSwitches()
         self.omega = np.zeros(4)
         self.thrust = np.zeros(4)
@@ -244,12 +267,7 @@ class VehicleModel:
         self.mu_lugre = None
         a = self.aero.rec
         a["ge_on"], a["h_floor_over_r"], a["esc_on"] = self.ge.enabled, self.ge.h_floor_over_r, self.esc is not None
-        if self.esc is not None:
-            self.esc._configure(dt)
-            e = self.esc
-            self._esc_args = (e.rec, e.hist, e.ar, e.ring)
-        else:
-            self._esc_args = (np.zeros(1, sk.ESC), np.zeros((4, 2)), np.zeros(1), np.zeros((0, 4)))
+        self._no_esc = (np.zeros(1, sk.ESC), np.zeros((4, 2)), np.zeros(1), np.zeros((0, 4)), np.zeros(0))
         self.geometry = geometry_record(self.world, self._hubs_b, self.ge.max_range)
         self._raw = np.empty(13)
         self._no_prev = np.empty(0)
@@ -297,8 +315,8 @@ class VehicleModel:
         self.est_delay.push(s.t, (pe, ve, qe, we))
         pe, ve, qe, we = self.est_delay.pop_due(s.t) or self._est_last
         self._est_last = (pe, ve, qe, we)
-        pressed = self.switches.update(s.contacts.f_n)
-        bits = sum(1 << i for i, b in enumerate(pressed) if b)
+        p0, p1, p2, p3 = self.switches.update(s.contacts.f_n)
+        bits = p0 | p1 << 1 | p2 << 2 | p3 << 3
         self.zmp = true_zmp(self.world.plant.mass, self.world.plant.inertia, self.world.plant.com_offset,
                             s.w, s.w_dot, f_true, self.thrust, self.airframe.arm, self.airframe.h_com)
         return SensorSample(int(round(s.t * 1e6)), acc, gyro, pe, qe, ve, we, bits)
@@ -323,14 +341,15 @@ class VehicleModel:
         s = self.state
         if s.unknown_heights:
             self._ray_heights(s)
-        if self.esc is not None:
-            self.esc.prepare(self.dt)
-            normals = self.esc.normals
+        e = self.esc
+        if e is not None:
+            e.prepare(self.dt)
+            esc = e.rec, e.hist, e.ar, e.ring, e.normals
         else:
-            normals = self._no_prev
+            esc = self._no_esc
         res = np.empty(sk.ROTOR_SIZE)
-        sk.rotor_step(np.asarray(command, dtype=float), bool(armed), s.vec, *self._esc_args, normals,
-                      self.aero.rec, self.dt, res)
+        sk.rotor_step(np.asarray(command, dtype=float), bool(armed), s.vec, *esc, self.aero.rec,
+                      self.dt, res)
         self._advance(s, res)
 
     def step_reference(self, command: np.ndarray, armed: bool) -> None:

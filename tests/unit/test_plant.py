@@ -4,10 +4,12 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from landing_contract.airframe import GRAVITY, NOMINAL, command_from_speed
 from landing_contract.scenario import PLANT_EFFECTS, defaults, merge
-from sitl.plant import VehicleModel
+from sitl.link import DelayLine
+from sitl.plant import FixedDelay, VehicleModel
 from sitl.world import SURFACES
 
 IDEAL = {k: False for k in PLANT_EFFECTS}        # rigid body, Eq. 2, Bullet friction
@@ -146,3 +148,19 @@ def test_effect_parameters_come_from_the_scenario():
     m.close()
     with pytest.raises(ValueError, match="plant.params.esc.eta_brak"):
         VehicleModel(merge(defaults(), {"plant": {"params": {"esc": {"eta_brak": 0.5}}}}))
+
+
+@settings(max_examples=100, deadline=None)
+@given(steps=st.lists(st.tuples(st.integers(0, 3), st.booleans()), min_size=1, max_size=60),
+       delay_steps=st.integers(0, 4))
+def test_fixed_delay_is_the_links_delay_line_for_a_stream_in_time_order(steps, delay_steps):
+    """The estimator's delay (plant.FixedDelay) against link.DelayLine: same values out, also
+    when a step pushes twice or pops without pushing."""
+    fixed, line = FixedDelay(delay_steps * 1e-3), DelayLine(delay_steps * 1e-3)
+    t, k = 0.0, 0
+    for dt_steps, push in steps:
+        t += dt_steps * 1e-3
+        if push:
+            k += 1
+            fixed.push(t, k), line.push(t, k)
+        assert fixed.pop_due(t) == line.pop_due(t)
