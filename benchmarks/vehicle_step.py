@@ -4,7 +4,10 @@
 
 Runs the vehicle model in-process (the PyBullet world with every plant effect of sitl/plant.py,
 sensors included: exactly what the vehicle process does per step, without its sockets), in two
-phases: hovering in free flight under a fixed hover command, and resting in contact on a 20°
+phases: hovering in free flight under a fixed hover command (put back at 3 m, level and at rest,
+every HOVER_RESET steps, untimed: with the perturbed CoM an open-loop hover tips over within
+about a second, and the vehicle would otherwise spend most of the phase lying on the ground),
+and resting in contact on a 20°
 high-friction incline under full reverse thrust (the baseline's touchdown command: contacts,
 LuGre and ground effect all active). Prints the median and p99 µs per step for each
 configuration and its ratio to the all-on cost, then where the all-on contact step's time goes
@@ -44,20 +47,30 @@ def hover_command() -> np.ndarray:
     return command_from_speed(np.full(4, omega), NOMINAL)
 
 
+HOVER_RESET = 200
+
+
+def hover_start(m: VehicleModel) -> None:
+    """The free-flight phase's start: 3 m over the ground, level and at rest."""
+    m.world.set_pose(np.array([0.0, 0.0, 3.0]), np.eye(3))
+    m.state = m._snapshot(m.state.t, None)
+
+
 def run(effects: dict, steps: int, phase: str) -> np.ndarray:
     m = VehicleModel(scenario(effects))
     if phase == "contact":
         m.place_on_platform()
         u = np.full(4, -1.0)
     else:
-        m.world.set_pose(np.array([0.0, 0.0, 3.0]), np.eye(3))
-        m.state = m._snapshot(0.0, None)
+        hover_start(m)
         u = hover_command()
     for _ in range(50):                       # warm up (Newton-Raphson starts, caches)
         m.sense(), m.step(u, True)
     out = np.empty(steps)
     clock = time.perf_counter
     for k in range(steps):
+        if phase != "contact" and k % HOVER_RESET == 0:
+            hover_start(m)
         t0 = clock()
         m.sense()
         m.step(u, True)

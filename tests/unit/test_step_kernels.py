@@ -235,3 +235,29 @@ def test_one_wrench_at_the_com_is_the_forces_at_their_points():
     np.testing.assert_allclose(ra, rb, rtol=0, atol=1e-12)
     assert np.abs(ra[10:13]).max() > 1e-4          # the torques acted
     a.close(), b.close()
+
+
+hostile = st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                             st.sampled_from([math.inf, -math.inf, math.nan, 1e308, -1e308])),
+                   min_size=4, max_size=4)
+
+
+@FAST
+@given(cmds=st.lists(hostile, min_size=1, max_size=6), seed=st.integers(0, 1000))
+def test_esc_kernel_is_its_reference_on_hostile_commands(cmds, seed):
+    fast, ref = (Esc(EscParams(), AF, np.random.default_rng(seed)) for _ in range(2))
+    for c in cmds:
+        np.testing.assert_array_equal(fast.step(np.array(c), 1e-3), ref.step_reference(np.array(c), 1e-3))
+
+
+def test_plant_step_is_its_reference_on_hostile_commands():
+    """Infinite and huge commands saturate the same way in both (a NaN command propagates
+    into the world in both: the HIL decoder is where it must be refused)."""
+    fast, ref = _descent(), _descent()
+    for u in ([math.inf, -math.inf, 1e308, -5.0], [-1e308, 2.0, math.inf, 0.0]):
+        for _ in range(5):
+            fast.step(np.array(u), True)
+            ref.step_reference(np.array(u), True)
+            assert fast.state.vec.tobytes() == ref.state.vec.tobytes()
+    assert np.all(np.isfinite(fast.state.vec[sk.STATE_SLICES["p"]]))
+    fast.close(), ref.close()
