@@ -10,7 +10,9 @@ them (it misses the platform box grown by a margin and meets the ground, or it e
 platform's top face from above inside its rectangle shrunk by that margin, the ground not
 before it), and says "unknown" otherwise (side faces, edges, a hub below the top plane, a hit
 within the margin of the ray's end): there the plant falls back to the ray cast, which stays
-the reference in tests. `step_kernels.plane_heights` is its compiled twin.
+the reference in tests. In the attitudes of a landing the two agree to rounding; at grazing
+incidence Bullet's convex cast against the box stops short or overshoots (by up to decimetres),
+where the closed form is exact. `step_kernels.plane_heights` is its compiled twin.
 """
 from __future__ import annotations
 

@@ -272,6 +272,15 @@ class VehicleModel:
         self._raw = np.empty(13)
         self._no_prev = np.empty(0)
         self.state = self._snapshot(0.0, None)
+        self._compile()
+
+    def _compile(self) -> None:
+        """Run the rotor kernel once on copies, so that its compilation (a few seconds when its
+        on-disk cache is cold, as in a fresh clone) happens here and not in the first step."""
+        e = self._no_esc if self.esc is None else (
+            self.esc.rec, self.esc.hist, self.esc.ar, np.zeros((0, 4)), np.zeros(8))
+        sk.rotor_step(np.zeros(4), False, self.state.vec.copy(), *(x.copy() for x in e),
+                      self.aero.rec.copy(), self.dt, np.empty(sk.ROTOR_SIZE))
 
     # -- set-up -------------------------------------------------------------------------------
     def _configure_contact(self, friction: str, pc: dict) -> None:
@@ -379,10 +388,11 @@ class VehicleModel:
     def _advance(self, s: State, res: np.ndarray) -> None:
         """Apply the step's wrench (`res`, layout `step_kernels.ROTOR_FIELDS`), step the solver,
         read the new state, and set the next step's friction bound."""
-        sl = sk.STATE_SLICES
-        self.omega, self.thrust = res[0:4], res[8:12]
+        out = sk.ROTOR_SLICES
+        self.omega, self.thrust = res[out["omega"]], res[out["thrust"]]
         world = self.world
-        world.apply_wrench(res[16:19].tolist(), res[19:22].tolist(), s.vec[sl["com"]].tolist())
+        world.apply_wrench(res[out["force"]].tolist(), res[out["torque"]].tolist(),
+                           s.vec[sk.STATE_SLICES["com"]].tolist())
         world.step()
         self.state = self._snapshot(s.t + self.dt, s)
         if self.lugre is not None:

@@ -31,8 +31,8 @@ def kernel(fn):
 
 
 def helper(fn):
-    """A function inlined into the kernels of this file (and callable from Python)."""
-    return numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
+    """A function called from the kernels of this file (and callable from Python)."""
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
 
 
 F8, B1, I8 = np.float64, np.bool_, np.int64
@@ -62,26 +62,27 @@ GEOMETRY = np.dtype([                           # one record: the body frame and
     ("half", F8, 3),                            # the platform box's half extents (x, y, z)
     ("center", F8, 3), ("max_range", F8), ("margin", F8), ("gravity", F8)])
 
-# the layout of the state vector `body_state` returns (names of plant.State)
+
+
+def _layout(fields) -> tuple[dict[str, slice], int]:
+    """Named slices of a flat vector from (name, length) pairs, and its length."""
+    out, o = {}, 0
+    for name, n in fields:
+        out[name] = slice(o, o + n)
+        o += n
+    return out, o
+
+
+# the state vector `body_state` returns (the names of plant.State)
 STATE_FIELDS = (("p", 3), ("R", 9), ("q", 4), ("v", 3), ("w", 3), ("a", 3), ("w_dot", 3),
                 ("f_b", 3), ("h", 4), ("h_known", 4), ("com", 3), ("v_xy", 1))
-STATE_SLICES = {}
-_o = 0
-for _name, _n in STATE_FIELDS:
-    STATE_SLICES[_name] = slice(_o, _o + _n)
-    _o += _n
-STATE_SIZE = _o
+STATE_SLICES, STATE_SIZE = _layout(STATE_FIELDS)
 S_P, S_R, S_Q, S_V, S_W, S_A, S_WD, S_F, S_H, S_HK, S_COM, S_VXY = (
     STATE_SLICES[n].start for n, _ in STATE_FIELDS)
-# the layout of the rotor step's output
+# the rotor step's output
 ROTOR_FIELDS = (("omega", 4), ("omega_dot", 4), ("thrust", 4), ("v_ind", 4), ("force", 3),
                 ("torque", 3))
-ROTOR_SLICES = {}
-_o = 0
-for _name, _n in ROTOR_FIELDS:
-    ROTOR_SLICES[_name] = slice(_o, _o + _n)
-    _o += _n
-ROTOR_SIZE = _o
+ROTOR_SLICES, ROTOR_SIZE = _layout(ROTOR_FIELDS)
 
 
 # -- ESC (App. E) ---------------------------------------------------------------------------
@@ -131,6 +132,8 @@ def _esc_step(u, e, hist, ar, ring, normals, dt, out, out_dot):
         n = ar.shape[0]
         pos = e.pos
         j0 = e.draw_i
+        if j0 + 4 > normals.shape[0]:
+            raise IndexError("the ESC's normal draws are used up: Esc.prepare comes before each step")
         x = np.empty(4)
         for k in range(4):                                  # Kasdin AR(p) pink process
             acc = 0.0

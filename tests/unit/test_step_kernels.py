@@ -1,7 +1,8 @@
 """The vehicle step's compiled kernels (sitl/step_kernels.py) against their readable twins on
 random inputs: the same operations in the same order, so the results are bit-identical
 (numba without fastmath keeps IEEE semantics: no reassociation, no fused multiply-add). The
-analytic ground-effect heights are checked against PyBullet's ray cast in the project's world."""
+closed-form ground-effect heights are checked against an independent march along the ray and
+against PyBullet's ray cast in the project's world."""
 import math
 from dataclasses import replace
 
@@ -111,9 +112,20 @@ poses = st.tuples(st.lists(st.floats(-2.5, 2.5), min_size=2, max_size=2), st.flo
                   st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4), st.booleans())
 
 
+def _first_solid(hub, down, g, length: float, step: float = 1e-3) -> float:
+    """An independent oracle: march along the ray and return the first sampled distance at
+    which the point is inside the platform box or below the ground (inf: none)."""
+    t = np.arange(0.0, length + step, step)
+    pts = hub + t[:, None] * down
+    o = pts - g["center"]
+    local = np.stack([o @ g["t1"], o @ g["t2"], o @ g["n"]], axis=1)
+    solid = np.all(np.abs(local) <= g["half"], axis=1) | (pts[:, 2] <= 0.0)
+    return float(t[np.argmax(solid)]) if solid.any() else math.inf
+
+
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(pose=poses)
-def test_plane_heights_kernel_is_its_reference_and_agrees_with_the_ray_cast(model, pose):
+def test_plane_heights_kernel_is_its_reference_and_the_geometry(model, pose):
     xy, z, q, level = pose
     if level:                                     # near level, the attitudes of a landing
         q = [1.0, 0.2 * q[1], 0.2 * q[2], q[3]]
@@ -122,21 +134,23 @@ def test_plane_heights_kernel_is_its_reference_and_agrees_with_the_ray_cast(mode
     down = -R[:, 2]
     out = np.empty(8)
     sk.plane_heights(np.ascontiguousarray(hubs), np.ascontiguousarray(down), model.geometry, out)
-    h, known = ground_effect.plane_heights(hubs, down, model.geometry[0])
+    g = model.geometry[0]
+    h, known = ground_effect.plane_heights(hubs, down, g)
     assert out[:4].tobytes() == h.tobytes() and np.array_equal(out[4:] > 0.5, known)
-    ray = ground_effect.rotor_heights(model.world.cid, hubs, down, model.ge.max_range,
-                                      collision_filter_mask=~VEHICLE_GROUP)
     for i in np.flatnonzero(known):
+        # the first solid sample lies within one march step after the closed-form hit (a
+        # convex box is entered once, so no thinner crossing can come before it)
+        first = _first_solid(hubs[i], down, g, model.ge.max_range)
         if math.isinf(h[i]):
-            assert math.isinf(ray[i])
+            assert math.isinf(first) or first > model.ge.max_range - 1e-3
         else:
-            # Bullet's convex cast against the box stops within ~1e-3 m of the face at
-            # grazing incidence (measured: 8 of 6500 random rays beyond 1e-9 m, 1.1e-3 m at
-            # most); the plane and most box hits agree to rounding
-            assert abs(h[i] - ray[i]) < 2e-3
+            assert h[i] - 1e-9 <= first <= h[i] + 1e-3 + 1e-9
 
 
 def test_plane_heights_match_the_ray_cast_to_rounding_in_a_typical_descent(model):
+    """The ray cast, the reference, agrees in the attitudes of a landing (at grazing incidence
+    Bullet's convex cast against the box is off by millimetres to decimetres, the closed form
+    is exact: see the test above)."""
     rng = np.random.default_rng(0)
     diffs, unknown = [], 0
     for _ in range(300):
@@ -261,3 +275,11 @@ def test_plant_step_is_its_reference_on_hostile_commands():
             assert fast.state.vec.tobytes() == ref.state.vec.tobytes()
     assert np.all(np.isfinite(fast.state.vec[sk.STATE_SLICES["p"]]))
     fast.close(), ref.close()
+
+
+def test_the_esc_kernel_refuses_to_read_past_its_draws():
+    esc = Esc(EscParams(), AF, np.random.default_rng(0))
+    esc.step(np.zeros(4), 1e-3)
+    esc.rec["draw_i"] = esc.normals.size - 2             # as if prepare() had been skipped
+    with pytest.raises(IndexError, match="Esc.prepare"):
+        sk.esc_step(np.zeros(4), esc.rec, esc.hist, esc.ar, esc.ring, esc.normals, 1e-3, np.empty(8))
