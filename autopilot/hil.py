@@ -2,21 +2,21 @@
 vehicle's HIL port, assembles each time stamp's HIL_SENSOR + ODOMETRY + LANDING_GEAR_SWITCHES
 into one sample, answers with HIL_ACTUATOR_CONTROLS, and watches the peer's liveness.
 
-The two 1 kHz messages are coded here with precomputed `struct`s rather than pymavlink's
-generic machinery (its decode and pack cost more than the controller's arithmetic):
+The two 1 kHz messages are coded by `landing_contract.hil_codec` (precompiled layouts) rather
+than pymavlink's generic machinery (its decode and pack cost more than the controller's arithmetic):
 `SampleDecoder` takes a datagram of complete, unsigned, CRC-valid MAVLink 2 frames of the types
 the vehicle sends and otherwise hands it to pymavlink, so every other case (MAVLink 1, signing,
 bad bytes, a partial frame) keeps pymavlink's exact behaviour; `ActuatorEncoder` produces the
-bytes pymavlink's pack would (tests/unit/test_hil_link.py checks both against pymavlink).
+bytes pymavlink's pack would (tests/unit/test_hil_link.py and test_hil_codec.py check both
+against pymavlink).
 """
 from __future__ import annotations
 
-import struct
 import time
 
 import numpy as np
 
-from landing_contract import hil
+from landing_contract import hil, hil_codec
 from landing_contract.liveness import PeerClock
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.mavudp import MavUdp, local
@@ -34,17 +34,7 @@ RESET = "reset"
 
 _SENSOR, _ODOMETRY, _SWITCHES = (d.MAVLink_hil_sensor_message, d.MAVLink_odometry_message,
                                  d.MAVLink_landing_gear_switches_message)
-_HEARTBEAT = d.MAVLink_heartbeat_message
-# msgid -> (CRC extra, payload size, unpacker of the fields we read: a prefix of the payload)
-_DECODE = {
-    _SENSOR.id: (_SENSOR.crc_extra, _SENSOR.unpacker.size, _SENSOR.unpacker),
-    _ODOMETRY.id: (_ODOMETRY.crc_extra, _ODOMETRY.unpacker.size, struct.Struct("<Q13f")),  # t, x y z, q, v, rates
-    _SWITCHES.id: (_SWITCHES.crc_extra, _SWITCHES.unpacker.size, _SWITCHES.unpacker),
-    _HEARTBEAT.id: (_HEARTBEAT.crc_extra, _HEARTBEAT.unpacker.size, None),
-}
 _RESET_BIT = d.HIL_SENSOR_UPDATED_RESET
-_V2 = 0xFD
-_CRC_H = struct.Struct("<H")
 
 
 class Sample(hil.SensorSample):
@@ -74,7 +64,6 @@ class SampleDecoder:
     def __init__(self) -> None:
         self._t = -1
         self._imu = self._odo = self._sw = None
-        self._crc = d.mcrf4xx if not d.MAVLINK_IGNORE_CRC else None
         self.tap: list | None = None    # a list: every sample's wire fields, and RESET, go there
 
     def _add(self, kind: int, t: int, fields) -> Sample | None:
@@ -97,33 +86,10 @@ class SampleDecoder:
 
     def frames(self, data: bytes) -> list | None:
         """The (msgid, fields) of each frame if the datagram is only complete, unsigned, valid
-        MAVLink 2 frames of the vehicle's types; None otherwise (then pymavlink decodes it)."""
-        crc16 = self._crc
-        if crc16 is None:
-            return None
-        out = []
-        i, n = 0, len(data)
-        while i < n:
-            if n - i < 12 or data[i] != _V2 or data[i + 2] != 0:
-                return None
-            mlen = data[i + 1]
-            end = i + 12 + mlen
-            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-            spec = _DECODE.get(msgid)
-            if end > n or spec is None:
-                return None
-            extra, size, unpacker = spec
-            if crc16(bytes((extra,)), crc16(data[i + 1:end - 2], 0xFFFF)) != _CRC_H.unpack_from(data, end - 2)[0]:
-                return None
-            if unpacker is not None:
-                payload = data[i + 10:end - 2]
-                if mlen < size:                 # MAVLink 2 drops trailing zeros
-                    payload += bytes(size - mlen)
-                out.append((msgid, unpacker.unpack_from(payload)))
-            else:
-                out.append((msgid, None))
-            i = end
-        return out
+        MAVLink 2 frames of the link's types (`hil_codec.decode_step`: ODOMETRY's fields up to
+        the rates); None otherwise (then pymavlink decodes it)."""
+        frames = hil_codec.decode_step(data)
+        return None if frames is None else [(L.msgid, f) for L, f in frames]
 
     def add_frames(self, frames: list, samples: list) -> None:
         for msgid, f in frames:
@@ -164,33 +130,15 @@ class SampleDecoder:
             samples.append(s)
 
 
-_ACTUATORS = d.MAVLink_hil_actuator_controls_message
-_ACT_PAYLOAD = struct.Struct(_ACTUATORS.unpacker.format)   # time_usec, flags, controls[16], mode
-_HEADER = struct.Struct("<BBBBBBBHB")
-_ARMED, _LOCKSTEP = d.MAV_MODE_FLAG_SAFETY_ARMED, d.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
-
-
 class ActuatorEncoder:
     """HIL_ACTUATOR_CONTROLS frames, byte for byte what `hil.actuator_message(...).pack(mav)`
-    gives (sequence number and ids read from `mav`; signing goes through pymavlink)."""
+    gives (`hil_codec.encode_actuators`: sequence number, ids and signing read from `mav`)."""
 
     def __init__(self, mav) -> None:
         self.mav = mav
-        self._crc = d.mcrf4xx
 
     def encode(self, t_us: int, commands, armed: bool, lockstep: bool) -> bytes:
-        mav, crc16 = self.mav, self._crc
-        if mav.signing.sign_outgoing or crc16 is None or len(commands) != 4:
-            return hil.actuator_message(t_us, commands, armed, lockstep).pack(mav)
-        c0, c1, c2, c3 = commands
-        payload = _ACT_PAYLOAD.pack(t_us, _LOCKSTEP if lockstep else 0, float(c0), float(c1),
-                                    float(c2), float(c3), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                                    0.0, 0.0, 0.0, 0.0, _ARMED if armed else 0)
-        payload = payload.rstrip(b"\0") or payload[:1]          # MAVLink 2 drops trailing zeros
-        frame = _HEADER.pack(_V2, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-                             _ACTUATORS.id & 0xFFFF, _ACTUATORS.id >> 16) + payload
-        crc = crc16(bytes((_ACTUATORS.crc_extra,)), crc16(frame[1:], 0xFFFF))
-        return frame + _CRC_H.pack(crc)
+        return hil_codec.encode_actuators(self.mav, t_us, commands, armed, lockstep)
 
 
 class HilClient:

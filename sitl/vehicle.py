@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from landing_contract import bus, hil
+from landing_contract import bus, hil, hil_codec
 from landing_contract.liveness import PeerClock
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.mavudp import MavUdp
@@ -168,7 +168,7 @@ class Vehicle:
     def _receive(self) -> list:
         """Drain the HIL socket: the actuator messages, oldest first."""
         out = []
-        for m, addr, _ in self.link.recv():
+        for m, addr, _ in hil_codec.receive(self.link):
             self.peer.heard()
             self.autopilot = addr
             if m.get_type() == "HIL_ACTUATOR_CONTROLS":
@@ -254,7 +254,7 @@ class Vehicle:
                 continue
             sample = self.model.sense()
             now_us = sample.t_us
-            frame = self.link.pack(hil.sensor_messages(sample))
+            frame = hil_codec.encode_sensor_step(self.link.mav, sample)
             for t_us, fr, repeated in self.sensors.deliver(now_us, frame, now_us * 1e-6):
                 self.link.send_raw(fr, self.autopilot)
                 if repeated:                    # answered or awaited already: nothing to track
