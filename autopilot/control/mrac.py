@@ -77,9 +77,8 @@ import numpy as np
 from landing_contract.airframe import Airframe
 
 from .filters import etd1_coefficients, etd2_coefficients
-from .jit import B1, F8, MAT, VEC, helper, kernel, types
+from .jit import F8, MAT, VEC, helper, kernel, types
 from .outer import DEFAULTS as OUTER_DEFAULTS
-from .outer import wrap_pi
 
 __all__ = ["DEFAULTS", "NN_KEYS", "DYNAMIC_GAIN_KEYS", "MracConfig", "Mrac", "dynamic_neural_gain"]
 
@@ -165,6 +164,8 @@ class Mrac:
         self._prm = np.zeros(_N_PRM)                    # what `_mrac_cycle` reads
         self._st = np.zeros(_N_ST)                      # ĉ1 and the multistep's memory
         self._out = np.zeros(_N_OUT_K)
+        self.ref = np.zeros(N_REF)                      # `cycle`'s inputs (see the slots)
+        self.x = np.zeros(N_X)
         self.configure(params)
         self.reset()
 
@@ -244,10 +245,17 @@ class Mrac:
         Returns (u_nn3, τ_x, τ_y, τ_z): the z pseudo-acceleration of Eq. 15 [m/s²] and τ_mrac
         of Eq. 14 [N m]. Then integrates Eq. 17-19 one step (`_mrac_cycle`).
         """
-        e5 = wrap_pi(eta_ref[2] - eta[2])
-        res = _mrac_cycle(*e_p, *e_v, *p_ref, *v_ref, *a_ref, *eta_ref, *eta_ref_d, *eta_ref_dd,
-                          *eta, e5, *omega, mass, *inertia, pd_scale, bool(boost),
-                          self._prm, self._st, self._XX, self._PH, self.V, self._Wa, self._out)
+        ref, x = self.ref, self.x
+        ref[:] = (*e_p, *e_v, *p_ref, *v_ref, *a_ref, *eta_ref, *eta_ref_d, *eta_ref_dd)
+        x[:] = (*eta, *omega, mass, *inertia, pd_scale, bool(boost))
+        res = self.cycle(ref)
+        return res
+
+    def cycle(self, ref: np.ndarray) -> tuple[float, float, float, float]:
+        """`update` on arrays: `ref` the references and errors (slots `R_*`, the outer loop's
+        `out`), `self.x` the state (slots `X_*`) written by the caller."""
+        res = _mrac_cycle(ref, self.x, self._prm, self._st, self._XX, self._PH, self.V, self._Wa,
+                          self._out)
         (self.r_norm, rz, r3, r4, r5, y0, y1, y2, y3, self.k_nn_eff,
          u2, u3, u4, u5) = self._out.tolist()
         self.r_bar = (rz, r3, r4, r5)
@@ -282,6 +290,12 @@ class Mrac:
 (_C1, _GP, _SVP, _C1FP, _HAVE_C1FP, _HAVE_PREV, _BOOST_PREV, _W_NORM, _V_NORM,
  _N_ST) = (0, 1, 5, 6, 7, 8, 9, 10, 11, 12)
 _N_OUT_K = 14                                           # `_out`: see `Mrac.update`
+# `ref` of `_mrac_cycle`: e_p, e_v, p_ref, v_ref, a_ref, η_ref, η̇_ref, η̈_ref (3 each), the
+# first slots of the outer loop's `out` (`outer._O_*`, checked in tests/unit/test_mrac.py)
+(R_EP, R_EV, R_PREF, R_VREF, R_AREF, R_ETAR, R_ETAD, R_ETADD, N_REF) = range(0, 27, 3)
+# `x`: η (3), ω (3), m̂, Îxx, Îyy, Îzz, α_pd, boost (the contact latch)
+(X_ETA, X_OMEGA, X_MASS, X_INERTIA, X_SCALE, X_BOOST, N_X) = (0, 3, 6, 7, 10, 11, 12)
+_TWO_PI = 2.0 * math.pi
 
 # ETD2 (Cox & Matthews 2002) coefficients for dx/dt = a x + f, a scalar: the operations of
 # `filters.etd2_coefficients`, its φ2 series unrolled (Horner in the same order).
@@ -394,12 +408,23 @@ def _adapt(rz, r3, r4, r5, nr, sp, cp, s_t, ct, mass, ixx, iyy, izz, boost, prm,
     st[_V_NORM] = math.sqrt(v)
 
 
-@kernel(types.UniTuple(F8, 4)(*([F8] * 36), B1, VEC, VEC, MAT, MAT, MAT, MAT, VEC))
-def _mrac_cycle(ep0, ep1, ep2, ev0, ev1, ev2, pr0, pr1, pr2, vr0, vr1, vr2, ar0, ar1, ar2,
-                phi_r, theta_r, psi_r, pd_, td_, sd_, phi_dd, theta_dd, psi_dd,
-                phi, theta, psi, e5, wx, wy, wz, mass, ixx, iyy, izz, pd_scale, boost,
-                prm, st, XX, PH, V, Wa, out):
-    """One cycle of Eq. 10-19 (see `Mrac.update`); the adaptive state in st, XX, PH, V, Wa."""
+@helper
+def _wrap_pi(a: float) -> float:
+    """`outer.wrap_pi`."""
+    return (a + math.pi) % _TWO_PI - math.pi
+
+
+@kernel(types.UniTuple(F8, 4)(VEC, VEC, VEC, VEC, MAT, MAT, MAT, MAT, VEC))
+def _mrac_cycle(ref, x, prm, st, XX, PH, V, Wa, out):
+    """One cycle of Eq. 10-19 (see `Mrac.update`): the references and errors in `ref`, the state
+    estimate in `x` (slots `R_*`, `X_*`); the adaptive state in st, XX, PH, V, Wa."""
+    ep0, ep1, ep2, ev0, ev1, ev2 = ref[0], ref[1], ref[2], ref[3], ref[4], ref[5]
+    pr0, pr1, pr2, vr0, vr1, vr2 = ref[6], ref[7], ref[8], ref[9], ref[10], ref[11]
+    ar0, ar1, ar2, phi_r, theta_r, psi_r = ref[12], ref[13], ref[14], ref[15], ref[16], ref[17]
+    pd_, td_, sd_, phi_dd, theta_dd, psi_dd = ref[18], ref[19], ref[20], ref[21], ref[22], ref[23]
+    phi, theta, psi, wx, wy, wz = x[0], x[1], x[2], x[3], x[4], x[5]
+    mass, ixx, iyy, izz, pd_scale, boost = x[6], x[7], x[8], x[9], x[10], x[11] >= 0.5
+    e5 = _wrap_pi(psi_r - psi)
     sp, cp = math.sin(phi), math.cos(phi)
     s_t, ct = math.sin(theta), math.cos(theta)
     # Errors and the composite error on the actuated manifold.

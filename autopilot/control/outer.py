@@ -99,12 +99,15 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from landing_contract.airframe import GRAVITY, Airframe
 
 from .filters import TrackingDifferentiator, TustinLowPass2, fhan
+from .jit import F8, VEC, helper, kernel, types
 
 __all__ = ["DEFAULTS", "euler_zyx", "wrap_pi", "thrust_cone", "thrust_limits",
-           "attitude_from_thrust", "OuterLoop"]
+           "attitude_from_thrust", "OuterLoopReference", "OuterLoop"]
 
 #: MAVLink parameters of the outer loop (Table 1 unless marked "ours").
 DEFAULTS: dict[str, float] = {
@@ -200,8 +203,9 @@ def attitude_from_thrust(tx: float, ty: float, tz: float, yaw: float, mass: floa
     return sg * mass * n, math.asin(sphi), math.atan2(c * bx + s * by, bz)
 
 
-class OuterLoop:
-    """Eq. 7-9 with the LPF and the attitude TD; one `update` per cycle.
+class OuterLoopReference:
+    """Eq. 7-9 with the LPF and the attitude TD; one `update` per cycle (the readable version
+    of `OuterLoop`'s kernel `_outer_cycle`, which computes the same).
 
     After `update`, `e_p`, `e_v` (lists) are the kinematic errors the MRAC uses and `p_ref`,
     `v_ref`, `a_ref` the references in force (truncated in contact); `a_raw`, `a_des` (lists)
@@ -400,3 +404,273 @@ class OuterLoop:
         self._x2 = x2
         self._eta_ref = (x1[0], x1[1], x1[2])
         return u1, self._eta_ref, (x2[0], x2[1], x2[2]), dd
+
+
+# -- the compiled cycle ----------------------------------------------------------------------
+# `inp` (written by the caller each cycle): p, v, p_ref, v_ref, a_ref (3 each), ψ_ref, η (3), m̂,
+# K_nn, contact, e_pz override and whether there is one, hold_vz, lock_td, α_pd
+(_I_P, _I_V, _I_PREF, _I_VREF, _I_AREF, _I_YAW, _I_ETA, _I_MASS, _I_KNN, _I_CONTACT, _I_EPZ,
+ _I_HAS_EPZ, _I_HOLD, _I_LOCK, _I_SCALE, N_IN) = (0, 3, 6, 9, 12, 15, 16, 19, 20, 21, 22, 23, 24,
+                                                  25, 26, 27)
+# `out`: e_p, e_v, p_ref, v_ref, a_ref, η_ref, η̇_ref, η̈_ref (3 each: the order of the MRAC's
+# inputs, `mrac.X_*`), u1_out, a_raw, a_filt, a_des
+(_O_EP, _O_EV, _O_PREF, _O_VREF, _O_AREF, _O_ETAR, _O_ETAD, _O_ETADD, _O_U1, _O_ARAW, _O_AFILT,
+ _O_ADES, N_OUT) = (0, 3, 6, 9, 12, 15, 18, 21, 24, 25, 28, 31, 34)
+# `st`: shaper x1, x2, started; the last airborne v_ref,z; the TD's previous x2, fresh; the LPF's
+# s1, s2; the TD's x1, x2; η_ref
+(_S_RX1, _S_RX2, _S_RSTART, _S_VZAIR, _S_X2P, _S_FRESH, _S_LS1, _S_LS2, _S_TX1, _S_TX2, _S_ETAR,
+ _N_ST) = (0, 3, 6, 7, 8, 11, 12, 15, 18, 21, 24, 27)
+# `prm`: K_p, K_d (3 each), REF_TD_ON, REF_TD_FF, REF_TD_R, REF_TD_H, EVZ_ONE_SIDED, LPF_CONTACT,
+# ĝ, the thrust bounds (airborne lo, hi, contact lo, hi), tan φ_max, dt, 1/dt, the LPF's
+# b0 b1 b2 a1 a2, the attitude TD's r, h
+(_P_KP, _P_KD, _P_REF_ON, _P_REF_FF, _P_REF_R, _P_REF_H, _P_EVZ1, _P_LPFC, _P_G, _P_BND, _P_TAN,
+ _P_DT, _P_INV_DT, _P_LPF, _P_TDR, _P_TDH, _N_PRM) = (0, 3, 6, 7, 8, 9, 10, 11, 12, 13, 17, 18,
+                                                    19, 20, 25, 26, 27)
+
+
+@helper
+def _fhan(x1: float, x2: float, r: float, h: float) -> float:
+    """`filters.fhan`, the same operations (kernels call helpers of their own file only)."""
+    d = r * h
+    d0 = h * d
+    y = x1 + h * x2
+    if y > d0 or y < -d0:
+        a0 = math.sqrt(d * d + 8.0 * r * abs(y))
+        a = x2 + 0.5 * (a0 - d) * (1.0 if y > 0.0 else -1.0)
+    else:
+        a = x2 + y / h
+    if a > d:
+        return -r
+    if a < -d:
+        return r
+    return -r * a / d
+
+
+@helper
+def _wrap_pi(a: float) -> float:
+    """`wrap_pi`."""
+    return (a + math.pi) % _TWO_PI - math.pi
+
+
+@kernel(types.void(VEC, VEC, VEC, VEC))
+def _outer_cycle(inp, prm, st, out):
+    """One cycle of `OuterLoopReference.update` (Eq. 7-9, the shaper, the LPF, the TD) on
+    flat arrays: inputs `inp`, parameters `prm`, state `st`, results `out` (slots above)."""
+    contact = inp[_I_CONTACT] >= 0.5
+    shaped = False
+    pre0 = pre1 = pre2 = 0.0
+    if contact:                                         # Eq. 7, contact; §2.3.2 truncation
+        for i in range(3):
+            st[_S_RX1 + i] = inp[_I_PREF + i]           # shaper held on the mode
+            st[_S_RX2 + i] = inp[_I_VREF + i]
+            out[_O_PREF + i] = inp[_I_P + i]
+            out[_O_AREF + i] = 0.0
+        st[_S_RSTART] = 1.0
+        vz_ref = st[_S_VZAIR]                           # the landing's descent reference
+        out[_O_VREF], out[_O_VREF + 1], out[_O_VREF + 2] = 0.0, 0.0, vz_ref
+        evz = 0.0 if inp[_I_HOLD] >= 0.5 else vz_ref - inp[_I_V + 2]
+        if evz > 0.0 and prm[_P_EVZ1] >= 0.5:
+            evz = 0.0
+        epz = inp[_I_EPZ] if inp[_I_HAS_EPZ] >= 0.5 else 0.0
+        ep0 = ep1 = ev0 = ev1 = 0.0
+        out[_O_EP], out[_O_EP + 1], out[_O_EP + 2] = 0.0, 0.0, 0.0
+        out[_O_EV], out[_O_EV + 1], out[_O_EV + 2] = 0.0, 0.0, evz
+        af0 = af1 = af2 = 0.0
+    else:                                               # Eq. 7, airborne
+        ref_on = prm[_P_REF_ON] >= 0.5
+        shaped = ref_on and prm[_P_REF_FF] >= 0.5
+        if ref_on:                                      # `OuterLoopReference._shape`
+            if st[_S_RSTART] < 0.5:                     # armed at rest: start at rest
+                for i in range(3):
+                    st[_S_RX1 + i] = inp[_I_PREF + i]
+                    st[_S_RX2 + i] = 0.0
+                st[_S_RSTART] = 1.0
+            r, h, dt = prm[_P_REF_R], prm[_P_REF_H], prm[_P_DT]
+            moving = False
+            for i in range(3):
+                if inp[_I_VREF + i] != 0.0 or inp[_I_AREF + i] != 0.0:
+                    moving = True
+            nr = -r
+            for i in range(3):
+                y = st[_S_RX2 + i]
+                if moving:                              # the mode's ramp: rate-limit its velocity
+                    dd = (inp[_I_VREF + i] - y) / h
+                    a = inp[_I_AREF + i] + (r if dd > r else (nr if dd < nr else dd))
+                    acc = a
+                else:                                   # the mode holds: Han's TD onto it
+                    a = _fhan(st[_S_RX1 + i] - inp[_I_PREF + i], y, r, h)
+                    acc = 0.0
+                x1 = st[_S_RX1 + i] + dt * y
+                st[_S_RX1 + i] = x1
+                st[_S_RX2 + i] = y + dt * a
+                out[_O_PREF + i] = x1
+                out[_O_VREF + i] = y + dt * a
+                out[_O_AREF + i] = inp[_I_AREF + i] if not shaped else acc
+        else:
+            for i in range(3):
+                out[_O_PREF + i] = inp[_I_PREF + i]
+                out[_O_VREF + i] = inp[_I_VREF + i]
+                out[_O_AREF + i] = inp[_I_AREF + i]
+        st[_S_VZAIR] = out[_O_VREF + 2]
+        ep0 = out[_O_PREF] - inp[_I_P]
+        ep1 = out[_O_PREF + 1] - inp[_I_P + 1]
+        epz = out[_O_PREF + 2] - inp[_I_P + 2]
+        ev0 = out[_O_VREF] - inp[_I_V]
+        ev1 = out[_O_VREF + 1] - inp[_I_V + 1]
+        evz = out[_O_VREF + 2] - inp[_I_V + 2]
+        out[_O_EP], out[_O_EP + 1], out[_O_EP + 2] = ep0, ep1, epz
+        out[_O_EV], out[_O_EV + 1], out[_O_EV + 2] = ev0, ev1, evz
+        af0, af1, af2 = out[_O_AREF], out[_O_AREF + 1], out[_O_AREF + 2]
+        if shaped:                                      # the shaper's acceleration ahead of the LPF
+            pre0, pre1, pre2 = af0, af1, af2
+            af0 = af1 = af2 = 0.0
+    k = inp[_I_KNN] * inp[_I_SCALE]
+    r0 = k * (prm[_P_KP] * ep0 + prm[_P_KD] * ev0)      # Eq. 8
+    r1 = k * (prm[_P_KP + 1] * ep1 + prm[_P_KD + 1] * ev1)
+    r2 = k * (prm[_P_KP + 2] * epz + prm[_P_KD + 2] * evz)
+    out[_O_ARAW], out[_O_ARAW + 1], out[_O_ARAW + 2] = r0, r1, r2
+    b0, b1, b2, a1, a2 = prm[_P_LPF], prm[_P_LPF + 1], prm[_P_LPF + 2], prm[_P_LPF + 3], prm[_P_LPF + 4]
+    if contact and prm[_P_LPFC] < 0.5:                  # Alg. 1's override unfiltered
+        f0, f1, f2 = r0, r1, r2
+        for i in range(3):                              # `TustinLowPass2.reset(a_raw)`
+            u = out[_O_ARAW + i]
+            st[_S_LS2 + i] = (b2 - a2) * u
+            st[_S_LS1 + i] = (b1 - a1 + b2 - a2) * u
+    else:                                               # 2nd-order pre-warped Tustin (DF2T)
+        u0, u1_, u2 = r0 + pre0, r1 + pre1, r2 + pre2
+        if not shaped or contact:
+            u0, u1_, u2 = r0, r1, r2
+        s10, s11, s12 = st[_S_LS1], st[_S_LS1 + 1], st[_S_LS1 + 2]
+        s20, s21, s22 = st[_S_LS2], st[_S_LS2 + 1], st[_S_LS2 + 2]
+        f0, f1, f2 = b0 * u0 + s10, b0 * u1_ + s11, b0 * u2 + s12
+        st[_S_LS1], st[_S_LS1 + 1], st[_S_LS1 + 2] = (b1 * u0 - a1 * f0 + s20, b1 * u1_ - a1 * f1 + s21,
+                                                      b1 * u2 - a1 * f2 + s22)
+        st[_S_LS2], st[_S_LS2 + 1], st[_S_LS2 + 2] = b2 * u0 - a2 * f0, b2 * u1_ - a2 * f1, b2 * u2 - a2 * f2
+    out[_O_AFILT], out[_O_AFILT + 1], out[_O_AFILT + 2] = f0, f1, f2
+    g = prm[_P_G]
+    bi = _P_BND + (2 if contact else 0)
+    t_lo, t_hi = prm[bi], prm[bi + 1]
+    a_up, az = t_hi - g, f2 + af2                       # thrust_cone
+    if az > a_up:
+        az = a_up
+    else:
+        a_dn = t_lo - g
+        if az < a_dn:
+            az = a_dn
+    tz = az + g
+    tx, ty = f0 + af0, f1 + af1
+    if tz <= 0.0:
+        tx = ty = 0.0
+    else:                                               # `_thrust_cone`
+        txy = math.hypot(tx, ty)
+        lim = tz * prm[_P_TAN]
+        t_max = a_up + g
+        lim_mag = math.sqrt(max(t_max * t_max - tz * tz, 0.0))
+        if lim_mag < lim:
+            lim = lim_mag
+        if txy > lim:
+            kk = lim / txy
+            tx *= kk
+            ty *= kk
+    out[_O_ADES], out[_O_ADES + 1], out[_O_ADES + 2] = tx, ty, tz - g
+    # Eq. 9, `attitude_from_thrust`
+    n = math.sqrt(tx * tx + ty * ty + tz * tz)
+    yaw = inp[_I_YAW]
+    if n < 1e-9:
+        u1, phi_raw, theta_raw = 0.0, 0.0, 0.0
+    else:
+        sg = 1.0 if tz >= 0.0 else -1.0
+        kn = sg / n
+        bx, by, bz = tx * kn, ty * kn, tz * kn
+        c, s = math.cos(yaw), math.sin(yaw)
+        sphi = s * bx - c * by
+        sphi = 1.0 if sphi > 1.0 else (-1.0 if sphi < -1.0 else sphi)
+        u1, phi_raw, theta_raw = sg * inp[_I_MASS] * n, math.asin(sphi), math.atan2(c * bx + s * by, bz)
+    out[_O_U1] = u1
+
+    if inp[_I_LOCK] >= 0.5 or st[_S_FRESH] >= 0.5:      # §2.3.1 lock / start on the estimate
+        for i in range(3):
+            e = inp[_I_ETA + i]
+            st[_S_TX1 + i] = e
+            st[_S_TX2 + i] = 0.0
+            st[_S_ETAR + i] = e
+        if inp[_I_LOCK] >= 0.5:
+            for i in range(3):
+                st[_S_X2P + i] = 0.0
+                out[_O_ETAR + i] = inp[_I_ETA + i]
+                out[_O_ETAD + i] = 0.0
+                out[_O_ETADD + i] = 0.0
+            return
+        st[_S_FRESH] = 0.0
+    psi_t = st[_S_ETAR + 2] + _wrap_pi(yaw - st[_S_ETAR + 2])   # unwrap onto the TD
+    r, h, dt, inv = prm[_P_TDR], prm[_P_TDH], prm[_P_DT], prm[_P_INV_DT]
+    for i in range(3):                                  # Han's TD, `TrackingDifferentiator.step3`
+        v = phi_raw if i == 0 else (theta_raw if i == 1 else psi_t)
+        a, b = st[_S_TX1 + i], st[_S_TX2 + i]
+        f = _fhan(a - v, b, r, h)
+        x1, x2 = a + dt * b, b + dt * f
+        st[_S_TX1 + i], st[_S_TX2 + i] = x1, x2
+        out[_O_ETADD + i] = (x2 - st[_S_X2P + i]) * inv
+        st[_S_X2P + i] = x2
+        st[_S_ETAR + i] = x1
+        out[_O_ETAR + i] = x1
+        out[_O_ETAD + i] = x2
+
+
+class OuterLoop(OuterLoopReference):
+    """`OuterLoopReference` on the compiled cycle `_outer_cycle`: the same parameters, outputs
+    and attributes. `cycle()` is the 1 kHz path: the caller writes `inp` and reads `out`."""
+
+    def __init__(self, af: Airframe, params: dict, dt: float = 1e-3):
+        self.inp = np.zeros(N_IN)
+        self.out = np.zeros(N_OUT)
+        self._prm = np.zeros(_N_PRM)
+        self._st = np.zeros(_N_ST)
+        super().__init__(af, params, dt)
+
+    def configure(self, params: dict) -> None:
+        old = (self.lpf, self.td)
+        super().configure(params)
+        p, prm, st = self.p, self._prm, self._st
+        prm[_P_KP:_P_KP + 3] = self.kp
+        prm[_P_KD:_P_KD + 3] = self.kd
+        prm[[_P_REF_ON, _P_REF_FF, _P_REF_R, _P_REF_H, _P_EVZ1, _P_LPFC, _P_G]] = (
+            p["REF_TD_ON"], p["REF_TD_FF"], p["REF_TD_R"], p["REF_TD_H"], p["EVZ_ONE_SIDED"],
+            p["LPF_CONTACT"], p["G_EST"])
+        prm[_P_BND:_P_BND + 4] = (*self._bounds[0], *self._bounds[1])
+        prm[[_P_TAN, _P_DT, _P_INV_DT]] = (self._tan_phi_max, self.dt, self._inv_dt)
+        (b0, b1, b2), (_, a1, a2) = self.lpf.coefficients
+        prm[_P_LPF:_P_LPF + 5] = (b0, b1, b2, a1, a2)
+        prm[[_P_TDR, _P_TDH]] = (self.td.r, self.td.h)
+        if old[0] is not None and self.lpf is not old[0]:     # a new LPF restarts at a_filt
+            for i in range(3):
+                u = self.out[_O_AFILT + i]
+                st[_S_LS2 + i] = (b2 - a2) * u
+                st[_S_LS1 + i] = (b1 - a1 + b2 - a2) * u
+
+    def reset(self) -> None:
+        super().reset()
+        self._st[:] = 0.0
+        self._st[_S_FRESH] = 1.0
+        self.out[:] = 0.0
+
+    def cycle(self) -> None:
+        """One cycle from `inp` into `out` (the slots `_I_*`, `_O_*`)."""
+        _outer_cycle(self.inp, self._prm, self._st, self.out)
+
+    def update(self, p, v, p_ref, v_ref, a_ref, yaw_ref: float, eta, mass: float,
+               k_nn_eff: float, contact: bool = False, e_pz_override: float | None = None,
+               hold_vz: bool = False, lock_td: bool = False, pd_scale: float = 1.0):
+        """`OuterLoopReference.update` through the kernel (same arguments, results, attributes)."""
+        inp = self.inp
+        inp[:] = (*p, *v, *p_ref, *v_ref, *a_ref, yaw_ref, *eta, mass, k_nn_eff, contact,
+                  0.0 if e_pz_override is None else e_pz_override, e_pz_override is not None,
+                  hold_vz, lock_td, pd_scale)
+        _outer_cycle(inp, self._prm, self._st, self.out)
+        o = self.out.tolist()
+        self.e_p, self.e_v = o[_O_EP:_O_EP + 3], o[_O_EV:_O_EV + 3]
+        self.p_ref, self.v_ref, self.a_ref = o[_O_PREF:_O_PREF + 3], o[_O_VREF:_O_VREF + 3], o[_O_AREF:_O_AREF + 3]
+        self.a_raw, self.a_filt, self.a_des = o[_O_ARAW:_O_ARAW + 3], o[_O_AFILT:_O_AFILT + 3], o[_O_ADES:_O_ADES + 3]
+        self.u1_out = o[_O_U1]
+        return (o[_O_U1], tuple(o[_O_ETAR:_O_ETAR + 3]), tuple(o[_O_ETAD:_O_ETAD + 3]),
+                tuple(o[_O_ETADD:_O_ETADD + 3]))

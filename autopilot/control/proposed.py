@@ -39,7 +39,7 @@ from .estimation import ParameterEstimator, StateFilter
 from .mrac import DEFAULTS as MRAC_DEFAULTS
 from .mrac import DYNAMIC_GAIN_KEYS, NN_KEYS, Mrac, MracConfig
 from .outer import DEFAULTS as OUTER_DEFAULTS
-from .outer import OuterLoop, euler_zyx, thrust_limits
+from .outer import _O_ETAR, _O_U1, OuterLoop, euler_zyx, thrust_limits
 from .zmp import DEFAULTS as ZMP_DEFAULTS
 from .zmp import LATCH_KEYS, ZmpAnchoring
 
@@ -267,91 +267,129 @@ class ZmpMracCascade:
         self._tel["mass_hat"] = self._tel["m_hat"] = self.estimator.mass
 
     def step(self, x: Inputs) -> Output:
+        """One cycle, the stages 0-5 of the module docstring."""
         if not x.armed:
-            tel = dict(self._tel)
-            for k in ("thrust_1", "thrust_2", "thrust_3", "thrust_4"):
-                tel[k] = 0.0
-            return Output(np.zeros(4), tel)
-        p, feat = self.p, self.features
-        est, imu, ref, sw = x.est, x.imu, x.ref, x.switches
+            return self._disarmed()
+        sw, ref = x.switches, x.ref
         n_legs = _N_LEGS.get(sw) if type(sw) is tuple else None
         if n_legs is None:
             n_legs = int(sw[0]) + int(sw[1]) + int(sw[2]) + int(sw[3])
-        f_imu, g_imu = _floats(imu.specific_force), _floats(imu.gyro)
-        # 0. The estimator stream, IMU-aided (`StateFilter`: Table 1's estimator noise is white).
-        pos, vel, R_f, omega = self.state_filter.update_lists(
-            _floats(est.p), _floats(est.v), _floats(est.q), _floats(est.omega), f_imu, g_imu, x.dt)
+        f_imu, g_imu = _floats(x.imu.specific_force), _floats(x.imu.gyro)
+        pos, vel, R_f, omega = self._filter(x, f_imu, g_imu)
+        contact = self._latch(ref.landing, n_legs)
+        m, inertia = self._estimate(x, f_imu, g_imu, R_f, vel, contact, n_legs)
+        eta = euler_zyx(R_f)
+        knn = self.mrac.k_nn_eff
+        if not contact and self._knn_nominal_airborne:      # Eq. 8's multiplier airborne
+            knn = self._z_b
+        pd_scale = self.alpha_pd if contact else 1.0        # Alg. 1 line 4 (Remark 1)
+        tzx, tzy, e_pz, hold_vz, fixed = self._anchor(sw, f_imu, g_imu, vel, omega, m, inertia,
+                                                      contact, pd_scale, knn)
+        u1_out, eta_ref = self._outer(pos, vel, ref, eta, m, knn, contact, e_pz, hold_vz, pd_scale)
+        u_nn3, tx, ty, tz = self._inner(eta, omega, m, inertia, pd_scale, contact)
+        u1, tz = self._wrench(u1_out, u_nn3, tz, m, contact, x.dt)
+        tx += tzx
+        ty += tzy
+        F, used_qp, saturated = self._allocate((u1, tx, ty, tz), fixed, contact, ref.landing, x.dt)
+        self._tel = tel = self._telemetry(contact, n_legs, tzx, tzy, e_pz, u1_out, u1, tx, ty, tz,
+                                          eta_ref, F, used_qp, saturated, m, inertia, u_nn3)
+        return Output(self._F, tel)
 
-        # 1. Contact latch (§2.3.2) and the parameter estimator (§2.3.5).
-        if ref.landing:
+    # -- the stages of `step` ----------------------------------------------------------------
+    def _disarmed(self) -> Output:
+        tel = dict(self._tel)
+        for k in ("thrust_1", "thrust_2", "thrust_3", "thrust_4"):
+            tel[k] = 0.0
+        return Output(np.zeros(4), tel)
+
+    def _filter(self, x: Inputs, f_imu: list, g_imu: list):
+        """0. The estimator stream, IMU-aided (`StateFilter`: Table 1's estimator noise is
+        white) -> (p, v, R, ω) as lists."""
+        est = x.est
+        return self.state_filter.update_lists(_floats(est.p), _floats(est.v), _floats(est.q),
+                                              _floats(est.omega), f_imu, g_imu, x.dt)
+
+    def _latch(self, landing: bool, n_legs: int) -> bool:
+        """1. Contact latch (§2.3.2): a switch edge during `ref.landing` latches the contact
+        phase until the landing ends."""
+        if landing:
             if not self.contact and n_legs >= 1:
                 self.contact = True
         elif self.contact:
             self.contact = False
             self.zmp.end_contact()
-        contact = self.contact
+        return self.contact
+
+    def _estimate(self, x: Inputs, f_imu, g_imu, R_f, vel, contact: bool, n_legs: int):
+        """1. The parameter estimator (§2.3.5) on the previous cycle's commands -> (m̂, Î)."""
         pe = self.estimator
         if pe.locked:                                       # (a locked estimator reads no input)
             speed = 0.0
         else:
             v0, v1, v2 = vel
             speed = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)     # (np.dot's sum for 3, same bits)
-        pe.update(est.t, x.dt, self._u1_prev, self._tau_prev, f_imu, g_imu, R_f,
-                  (not contact) and n_legs == 0, ref.landing, self._sat_prev, speed)
-        m = pe.mass
-        inertia = pe.inertia_diag
-        eta = euler_zyx(R_f)
-        knn = self.mrac.k_nn_eff
-        if not contact and self._knn_nominal_airborne:      # Eq. 8's multiplier airborne
-            knn = self._z_b
-        pd_scale = self.alpha_pd if contact else 1.0        # Alg. 1 line 4 (Remark 1)
+        pe.update(x.est.t, x.dt, self._u1_prev, self._tau_prev, f_imu, g_imu, R_f,
+                  (not contact) and n_legs == 0, x.ref.landing, self._sat_prev, speed)
+        return pe.mass, pe.inertia_diag
 
-        # 2. ZMP anchoring, Algorithm 1 (contact phase only).
-        fixed = None
-        if contact:
-            kp_in = p["KP_IN"]
-            tzx, tzy, e_pz, hold_vz, fixed = self.zmp.step(
-                sw, f_imu, g_imu, vel, omega, m, inertia,
-                self._u1_prev, self._tau_prev[0], self._tau_prev[1], kp_in, kp_in,
-                p["A_MAX_DN"], p["G_EST"], p["KP_OUT_Z"] * pd_scale, knn)
-        else:
-            tzx = tzy = 0.0
-            e_pz, hold_vz = None, False
+    def _anchor(self, sw, f_imu, g_imu, vel, omega, m, inertia, contact: bool, pd_scale: float,
+                knn: float):
+        """2. ZMP anchoring, Algorithm 1 (contact phase only) -> (τ_zmp,x, τ_zmp,y, the line-46
+        e_pz override or None, Mode 2's e_vz hold, the hinged rotors or None)."""
+        if not contact:
+            return 0.0, 0.0, None, False, None
+        p = self.p
+        kp_in = p["KP_IN"]
+        return self.zmp.step(sw, f_imu, g_imu, vel, omega, m, inertia, self._u1_prev,
+                             self._tau_prev[0], self._tau_prev[1], kp_in, kp_in, p["A_MAX_DN"],
+                             p["G_EST"], p["KP_OUT_Z"] * pd_scale, knn)
 
-        # 3. Outer loop (Eq. 7-9; in contact Alg. 1 line 3's truncation).
+    def _outer(self, pos, vel, ref, eta, m: float, knn: float, contact: bool, e_pz, hold_vz: bool,
+               pd_scale: float):
+        """3. Outer loop (Eq. 7-9; in contact Alg. 1 line 3's truncation) on its kernel; its
+        `out` is the inner loop's `ref` -> (u1_out, η_ref)."""
         outer = self.outer
-        u1_out, eta_ref, eta_d, eta_dd = outer.update(
-            pos, vel, ref.p.tolist(), ref.v.tolist(), ref.a.tolist(), ref.yaw, eta, m, knn,
-            contact, e_pz, hold_vz, contact and feat.td_lock, pd_scale)
+        outer.inp[:] = (*pos, *vel, *ref.p.tolist(), *ref.v.tolist(), *ref.a.tolist(), ref.yaw,
+                        *eta, m, knn, contact, 0.0 if e_pz is None else e_pz, e_pz is not None,
+                        hold_vz, contact and self.features.td_lock, pd_scale)
+        outer.cycle()
+        o = outer.out.tolist()
+        return o[_O_U1], o[_O_ETAR:_O_ETAR + 3]
 
-        # 4. Inner loop (Eq. 10-19).
+    def _inner(self, eta, omega, m: float, inertia, pd_scale: float, contact: bool):
+        """4. Inner loop (Eq. 10-19) -> (u_nn3, τ_mrac)."""
         mrac = self.mrac
-        u_nn3, tx, ty, tz = mrac.update(outer.e_p, outer.e_v, outer.p_ref, outer.v_ref,
-                                        outer.a_ref, eta_ref, eta_d, eta_dd, eta, omega, m,
-                                        inertia, pd_scale, contact)
+        mrac.x[:] = (*eta, *omega, m, *inertia, pd_scale, contact)
+        return mrac.cycle(self.outer.out)
 
-        # 5. Eq. 15-16 and the allocation (§2.3.4).
+    def _wrench(self, u1_out: float, u_nn3: float, tz: float, m: float, contact: bool,
+                dt: float) -> tuple[float, float]:
+        """5. Eq. 15: u1 = clip(u1_out + m̂ u_nn3) within `OuterLoop.thrust_bounds`; τ_z within
+        TAU_Z_MAX and pre-filtered for the rotor inertia (YAW_JR_COMP) -> (u1, τ_z)."""
         u1 = u1_out + m * u_nn3
-        t_lo, t_hi = outer.thrust_bounds(contact)           # Eq. 15 "bounded by physical limits"
+        t_lo, t_hi = self.outer.thrust_bounds(contact)      # Eq. 15 "bounded by physical limits"
         lo, hi = m * t_lo, m * t_hi
         u1 = hi if u1 > hi else (lo if u1 < lo else u1)
         if not math.isfinite(u1):
             u1 = 0.0
-        tx += tzx
-        ty += tzy
         tzm = self._tau_z_max
         tz = tzm if tz > tzm else (-tzm if tz < -tzm else tz)
         if self._yaw_jr_comp:                               # 1/(1 + s T_J), see DEFAULTS
-            if self._tz_gain_key != (m, x.dt):              # T_J follows m̂ (fixed once locked)
-                t_j = self._jr / (self._two_k_tau * math.sqrt(m * p["G_EST"] / self._four_k_b))
-                self._tz_gain = -math.expm1(-x.dt / t_j)
-                self._tz_gain_key = (m, x.dt)
+            if self._tz_gain_key != (m, dt):                # T_J follows m̂ (fixed once locked)
+                t_j = self._jr / (self._two_k_tau * math.sqrt(m * self.p["G_EST"] / self._four_k_b))
+                self._tz_gain = -math.expm1(-dt / t_j)
+                self._tz_gain_key = (m, dt)
             self._tz_f += self._tz_gain * (tz - self._tz_f)
             tz = self._tz_f
+        return u1, tz
+
+    def _allocate(self, U: tuple, fixed, contact: bool, landing: bool, dt: float):
+        """5. One of the two `Allocator`s (§2.3.4) with the hinged rotors held (Alg. 1 line 40)
+        and, on the final approach, the spin-direction hysteresis (F_REV_HYST, F_REV_DWELL)
+        -> (F, used_qp, saturated); keeps what the next cycle's stages 1-2 read."""
         allocator = self.allocator_c if contact else self.allocator
-        U = (u1, tx, ty, tz)
         hyst, dwell = self._f_rev_hyst, self._f_rev_dwell
-        if (contact or not ref.landing or (hyst <= 0.0 and dwell <= 0.0)
+        if (contact or not landing or (hyst <= 0.0 and dwell <= 0.0)
                 or self._f_idle_land >= 0.0):
             if self._dir_bounds is not None:                # leave the hysteresis: all forward
                 self._dir[:] = (1, 1, 1, 1)
@@ -359,7 +397,7 @@ class ZmpMracCascade:
                 self._dir_bounds = None
             F, used_qp, saturated = allocator.allocate_lists(
                 U, self._sign, fixed,
-                None if contact else (self._f_idle_land if ref.landing else self._f_idle))
+                None if contact else (self._f_idle_land if landing else self._f_idle))
         else:                                               # F_REV_HYST, F_REV_DWELL
             d, tw = self._dir, self._dwell
             want = allocator.inverse(U, d)
@@ -367,7 +405,7 @@ class ZmpMracCascade:
             flipped = self._dir_bounds is None
             for i in range(4):
                 back = -d[i] * want[i]                      # how far it is wanted the other way
-                tw[i] = tw[i] + x.dt if back > fi else 0.0
+                tw[i] = tw[i] + dt if back > fi else 0.0
                 if (hyst > 0.0 and back > hyst) or (dwell > 0.0 and tw[i] >= dwell):
                     d[i] = -d[i]
                     tw[i] = 0.0
@@ -381,13 +419,18 @@ class ZmpMracCascade:
         f1, f2, f3, f4 = F
         l = self.af.arm
         self._u1_prev = f1 + f2 + f3 + f4
-        self._tau_prev = (l * (f4 - f2), l * (f3 - f1), tz)
+        self._tau_prev = (l * (f4 - f2), l * (f3 - f1), U[3])
         self._sign = [1 if f1 >= 0.0 else -1, 1 if f2 >= 0.0 else -1,
                       1 if f3 >= 0.0 else -1, 1 if f4 >= 0.0 else -1]
-        F = self._F = np.array(F)
+        self._F = np.array(F)
+        return F, used_qp, saturated
 
-        z = self.zmp
-        tel = {
+    def _telemetry(self, contact, n_legs, tzx, tzy, e_pz, u1_out, u1, tx, ty, tz, eta_ref, F,
+                   used_qp, saturated, m, inertia, u_nn3) -> dict:
+        """The flat telemetry of `TELEMETRY_KEYS`."""
+        z, mrac = self.zmp, self.mrac
+        f1, f2, f3, f4 = F
+        return {
             "contact": float(contact), "n_legs": float(n_legs), "latch_mode": float(z.mode),
             "l_snap": float(z.latch.snap), "c_solid": float(z.latch.c_solid),
             "zmp_raw_x": z.x_raw, "zmp_raw_y": z.y_raw, "zmp_fz": z.f_z,
@@ -408,8 +451,6 @@ class ZmpMracCascade:
             "nn_z": mrac.nn_out[0], "nn_phi": mrac.nn_out[1], "nn_theta": mrac.nn_out[2],
             "nn_psi": mrac.nn_out[3],
         }
-        self._tel = tel
-        return Output(F, tel)
 
 
 #: this many consecutive steps at another step size are a new loop rate, not jitter

@@ -240,3 +240,13 @@ def test_compiled_etd_coefficients_are_the_filters_ones(a):
 
     np.testing.assert_allclose(etd2_scalar(a, DT), etd2_coefficients(a, DT), rtol=1e-15, atol=0)
     np.testing.assert_allclose(etd1_scalar(a, DT), etd1_coefficients(a, DT), rtol=1e-15, atol=0)
+
+
+def test_the_outer_loops_out_array_is_the_mracs_ref_layout():
+    """`Mrac.cycle` reads the outer loop's `out` as its `ref`: the slots must agree."""
+    from autopilot.control import mrac, outer
+
+    assert [outer._O_EP, outer._O_EV, outer._O_PREF, outer._O_VREF, outer._O_AREF, outer._O_ETAR,
+            outer._O_ETAD, outer._O_ETADD] == [mrac.R_EP, mrac.R_EV, mrac.R_PREF, mrac.R_VREF,
+                                               mrac.R_AREF, mrac.R_ETAR, mrac.R_ETAD, mrac.R_ETADD]
+    assert outer._O_ETADD + 3 == mrac.N_REF

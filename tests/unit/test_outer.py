@@ -8,8 +8,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from autopilot.control.outer import (DEFAULTS, OuterLoop, attitude_from_thrust, euler_zyx,
-                                     thrust_cone, thrust_limits, wrap_pi)
+from autopilot.control.outer import (DEFAULTS, OuterLoop, OuterLoopReference, attitude_from_thrust,
+                                     euler_zyx, thrust_cone, thrust_limits, wrap_pi)
 from landing_contract.airframe import GRAVITY, NOMINAL
 
 G = GRAVITY
@@ -220,3 +220,56 @@ def test_attitude_td_tracks_with_bounded_acceleration():
         peak = max(peak, max(abs(v) for v in dd))
     assert eta_ref[1] == pytest.approx(math.atan2(2.0, G), abs=1e-6)
     assert peak <= r * (1 + 1e-9)
+
+
+small = st.floats(-3.0, 3.0)
+vec3 = st.tuples(small, small, small)
+cycle_inputs = st.tuples(
+    vec3, vec3, vec3, st.one_of(st.just((0.0, 0.0, 0.0)), vec3), st.one_of(st.just((0.0, 0.0, 0.0)), vec3),
+    st.floats(-7.0, 7.0), st.tuples(st.floats(-1.2, 1.2), st.floats(-1.2, 1.2), st.floats(-3.1, 3.1)),
+    st.floats(0.5, 2.0), st.floats(1.0, 50.0), st.booleans(), st.one_of(st.none(), small),
+    st.booleans(), st.booleans(), st.sampled_from([1.0, DEFAULTS["ALPHA_PD"]]))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(cycle_inputs, min_size=1, max_size=40),
+       st.fixed_dictionaries({"REF_TD_FF": st.sampled_from([0.0, 1.0]),
+                              "REF_TD_ON": st.sampled_from([0.0, 1.0]),
+                              "LPF_CONTACT": st.sampled_from([0.0, 1.0]),
+                              "EVZ_ONE_SIDED": st.sampled_from([0.0, 1.0]),
+                              "CONE_ON_THRUST": st.sampled_from([0.0, 1.0])}))
+def test_kernel_computes_the_reference_cycle(seq, flags):
+    """`OuterLoop` (the kernel `_outer_cycle`) against `OuterLoopReference` over random cycle
+    sequences: the same results and attributes, to 1e-12 (math.hypot: CPython's own algorithm
+    against the C library's in the kernel may differ in the last bit)."""
+    ker, ref = make_pair(**flags)
+    for (p, v, pr, vr, ar, yaw, eta, m, knn, contact, epz, hold, lock, scale) in seq:
+        args = (p, v, pr, vr, ar, yaw, eta, m, knn, contact, epz if contact else None,
+                hold and contact, lock and contact, scale if contact else 1.0)
+        a, b = ker.update(*args), ref.update(*args)
+        np.testing.assert_allclose(a[0], b[0], rtol=1e-12, atol=1e-12)
+        for x, y in zip(a[1:], b[1:]):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-9)
+        for name in ("e_p", "e_v", "p_ref", "v_ref", "a_ref", "a_raw", "a_filt", "a_des"):
+            np.testing.assert_allclose(getattr(ker, name), getattr(ref, name), rtol=1e-12,
+                                       atol=1e-12, err_msg=name)
+
+
+def make_pair(**kw):
+    return OuterLoop(NOMINAL, {**DEFAULTS, **kw}), OuterLoopReference(NOMINAL, {**DEFAULTS, **kw})
+
+
+def test_kernel_keeps_its_state_across_a_parameter_change():
+    """PARAM_SET mid-flight (a new LPF cut-off and TD bound): both restart the LPF at a_filt
+    and keep the TD's state."""
+    ker, ref = make_pair()
+    args = ((0, 0, 1), (0.1, 0, 0), (1, 0, 1.5), (0, 0, 0), (0, 0, 0), 0.3, (0.1, 0.05, 0.2), 1.0, 16.43)
+    for _ in range(30):
+        ker.update(*args), ref.update(*args)
+    for o in (ker, ref):
+        o.configure({"LPF_OUT_HZ": 12.0, "TD_ATT_R": 80.0})
+    for _ in range(30):
+        a, b = ker.update(*args), ref.update(*args)
+    np.testing.assert_allclose(a[0], b[0], rtol=1e-12)
+    np.testing.assert_allclose(a[1], b[1], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(ker.a_filt, ref.a_filt, rtol=1e-12, atol=1e-12)
