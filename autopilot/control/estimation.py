@@ -59,7 +59,7 @@ from landing_contract.airframe import Airframe
 
 from .jit import F8, VEC, helper, kernel, types
 
-__all__ = ["ParameterEstimator", "StateFilter", "learning_fade"]
+__all__ = ["ParameterEstimator", "ParameterEstimatorReference", "StateFilter", "learning_fade"]
 
 
 def learning_fade(t_since_takeoff: float, window: float, tau: float) -> float:
@@ -70,8 +70,10 @@ def learning_fade(t_since_takeoff: float, window: float, tau: float) -> float:
     return 1.0 / (1.0 + math.exp(z))
 
 
-class ParameterEstimator:
-    """Vertical-axis mass adaptation and an inertia EKF over the takeoff window (§2.3.5)."""
+class ParameterEstimatorReference:
+    """Vertical-axis mass adaptation and an inertia EKF over the takeoff window (§2.3.5); the
+    readable version of `ParameterEstimator`'s kernel `_estimator_cycle`, which computes the
+    same."""
 
     #: parameter name (<= 16 chars) -> default. None of these are given by the paper.
     defaults: dict[str, float] = {
@@ -279,6 +281,236 @@ class ParameterEstimator:
         ixx, iyy = 1.0 / self._a[0], 1.0 / self._a[1]
         I[0, 0], I[1, 1], I[2, 2] = ixx, iyy, izz
         self.inertia_diag = (ixx, iyy, izz)
+
+
+# -- the compiled estimator cycle -------------------------------------------------------------
+# `_prm` (ParameterEstimator.configure): the EST_* parameters in `defaults` order, then m_base,
+# Izz,nom, 1/Ixx,nom, 1/Iyy,nom
+_EST_KEYS = tuple(ParameterEstimatorReference.defaults)
+(_P_WIN, _P_FADE_TAU, _P_LOCK_GAIN, _P_M_GAMMA, _P_M_ENV, _P_M_BAR_S, _P_M_BAR_K, _P_M_EMA_HZ,
+ _P_TILT_MAX, _P_ACT_DLY, _P_GYR_SIG, _P_W_PSD, _P_I_SIG0, _P_I_PSD, _P_I_ENV, _P_B_SIG0, _P_B_PSD,
+ _P_T_ON, _P_V_MAX, _P_M_BASE, _P_IZZ, _P_A_NOM, _N_PRM_E) = range(23)
+_N_PRM_E += 1                                       # (_P_A_NOM has two entries)
+assert _EST_KEYS[_P_V_MAX] == "EST_V_MAX" and len(_EST_KEYS) == _P_M_BASE
+# `_st`: flags and estimates, the two EKFs' (ω, 1/I, b) and covariance triangles, then the
+# command delay line (its length, capacity and entries, oldest first, 4 floats each)
+(_S_LOCKED, _S_HAVE_T0, _S_T0, _S_LAM, _S_M, _S_M_EMA, _S_EKF_LIVE, _S_A, _S_W, _S_B, _S_P,
+ _S_NEW_I, _S_DLY_KEY_DT, _S_DLY_KEY_D, _S_DLY_N, _S_DLY_LEN, _S_DLY) = (
+    0, 1, 2, 3, 4, 5, 6, 7, 9, 11, 13, 25, 26, 27, 28, 29, 30)
+_DLY_CAP = 1024                                     # entries: EST_ACT_DLY up to ~1 s at 1 kHz
+_N_ST_E = _S_DLY + 4 * _DLY_CAP
+# `inp`: t, dt, u1, τ (3), specific force (3), gyro (3), R_zz, airborne, landing, saturated, ‖v‖
+(_I_T, _I_DT, _I_U1, _I_TAU, _I_F, _I_G, _I_RZZ, _I_AIR, _I_LAND, _I_SAT, _I_SPEED,
+ _N_IN_E) = (0, 1, 2, 3, 6, 9, 12, 13, 14, 15, 16, 17)
+
+
+@helper
+def _delayed(st, dt, u1, tx, ty, tz, dly):
+    """`ParameterEstimatorReference._delayed`: the command EST_ACT_DLY ago (a deque of
+    round(dly/dt) + 1 entries, rebuilt keeping its newest when dt or the delay change)."""
+    if st[_S_DLY_N] < 0.0 or st[_S_DLY_KEY_DT] != dt or st[_S_DLY_KEY_D] != dly:
+        n = int(np.rint(dly / dt))
+        n = 0 if n < 0 else n
+        m = n + 1 if n + 1 <= _DLY_CAP else _DLY_CAP
+        ln = int(st[_S_DLY_LEN])
+        if ln > m:                                      # deque(old, maxlen=m): the newest m
+            k = ln - m
+            for j in range(4 * m):
+                st[_S_DLY + j] = st[_S_DLY + 4 * k + j]
+            ln = m
+        st[_S_DLY_N], st[_S_DLY_LEN] = m, ln
+        st[_S_DLY_KEY_DT], st[_S_DLY_KEY_D] = dt, dly
+    m, ln = int(st[_S_DLY_N]), int(st[_S_DLY_LEN])
+    if ln == 0:                                         # fill with the first sample
+        for k in range(m):
+            b = _S_DLY + 4 * k
+            st[b], st[b + 1], st[b + 2], st[b + 3] = u1, tx, ty, tz
+        ln = m
+    if ln == m:                                         # append: the oldest drops out
+        for j in range(4 * (m - 1)):
+            st[_S_DLY + j] = st[_S_DLY + 4 + j]
+        ln = m - 1
+    b = _S_DLY + 4 * ln
+    st[b], st[b + 1], st[b + 2], st[b + 3] = u1, tx, ty, tz
+    st[_S_DLY_LEN] = ln + 1
+    return st[_S_DLY], st[_S_DLY + 1], st[_S_DLY + 2]
+
+
+@kernel(types.void(VEC, VEC, VEC))
+def _estimator_cycle(inp, prm, st):
+    """One cycle of `ParameterEstimatorReference.update` (§2.3.5) on flat arrays (slots above)."""
+    if st[_S_LOCKED] >= 0.5:
+        return
+    if inp[_I_LAND] >= 0.5:
+        st[_S_LOCKED], st[_S_LAM] = 1.0, 0.0
+        return
+    t, dt = inp[_I_T], inp[_I_DT]
+    airborne = inp[_I_AIR] >= 0.5
+    u1, tx, ty = _delayed(st, dt, inp[_I_U1], inp[_I_TAU], inp[_I_TAU + 1], inp[_I_TAU + 2],
+                          prm[_P_ACT_DLY])
+    if st[_S_HAVE_T0] < 0.5:
+        if not airborne:
+            return
+        st[_S_HAVE_T0], st[_S_T0] = 1.0, t
+    z = (t - st[_S_T0] - prm[_P_WIN]) / prm[_P_FADE_TAU]          # `learning_fade`
+    lam = 0.0 if z > 700.0 else 1.0 / (1.0 + math.exp(z))
+    if lam < prm[_P_LOCK_GAIN]:
+        st[_S_LOCKED], st[_S_LAM] = 1.0, 0.0
+        return
+    st[_S_LAM] = lam
+    if not airborne:                                    # bounce / ground contact: pause
+        st[_S_EKF_LIVE] = 0.0
+        return
+    wx, wy, wz = inp[_I_G], inp[_I_G + 1], inp[_I_G + 2]
+    learn = ((t - st[_S_T0] >= prm[_P_T_ON]) and not inp[_I_SAT] >= 0.5
+             and inp[_I_SPEED] <= prm[_P_V_MAX])
+    mb = prm[_P_M_BASE]
+
+    # Mass: normalised gradient on u1 = m a_z,imu with the zero-leakage barrier.
+    if learn and inp[_I_RZZ] >= math.cos(prm[_P_TILT_MAX]):
+        f = inp[_I_F + 2]
+        m = st[_S_M]
+        g = lam * prm[_P_M_GAMMA] / (1.0 + f * f)
+        excess = abs(m - mb) - prm[_P_M_ENV] * mb
+        sig = 0.0 if excess <= 0.0 else prm[_P_M_BAR_S] * math.expm1(prm[_P_M_BAR_K] * excess / mb)
+        a = -(g * f * f + sig)                          # dm/dt = a m + b, exact over dt (ETD1)
+        b = g * f * u1 + sig * mb
+        if a < 0.0:
+            e = math.exp(a * dt)
+            m = e * m + (e - 1.0) / a * b
+        else:
+            m = m + dt * b
+        st[_S_M] = m
+        st[_S_M_EMA] += -math.expm1(-2.0 * math.pi * prm[_P_M_EMA_HZ] * dt) * (m - st[_S_M_EMA])
+
+    # Inertia: one EKF per axis, state (ω_i, 1/I_i, b_i), Euler's equations, gyro measurement.
+    ixx, iyy = 1.0 / st[_S_A], 1.0 / st[_S_A + 1]
+    izz = prm[_P_IZZ] * st[_S_M_EMA] / mb
+    rg = prm[_P_GYR_SIG] ** 2
+    if st[_S_EKF_LIVE] < 0.5:
+        s0, sb = prm[_P_I_SIG0], prm[_P_B_SIG0]
+        st[_S_W], st[_S_W + 1] = wx, wy
+        for i in range(2):
+            b6 = _S_P + 6 * i
+            st[b6], st[b6 + 1], st[b6 + 2] = rg, 0.0, 0.0
+            st[b6 + 3], st[b6 + 4], st[b6 + 5] = (s0 * prm[_P_A_NOM + i]) ** 2, 0.0, sb * sb
+        st[_S_EKF_LIVE] = 1.0
+    else:
+        qw = prm[_P_W_PSD] * dt
+        qb = prm[_P_B_PSD] * dt
+        qi = prm[_P_I_PSD]
+        env = prm[_P_I_ENV]
+        g = lam if learn else 0.0
+        gb = 1.0 if learn else 0.0
+        for i in range(2):
+            if i == 0:
+                tau_eff, meas = tx - (izz - iyy) * wy * wz, wx
+            else:
+                tau_eff, meas = ty - (ixx - izz) * wz * wx, wy
+            a_nom = prm[_P_A_NOM + i]
+            ai, wi, bi = st[_S_A + i], st[_S_W + i], st[_S_B + i]
+            j = dt * (tau_eff + bi * u1)
+            k = dt * ai * u1
+            w_pred = wi + ai * j
+            b6 = _S_P + 6 * i
+            p00, p01, p02, p11, p12, p22 = st[b6], st[b6 + 1], st[b6 + 2], st[b6 + 3], st[b6 + 4], st[b6 + 5]
+            r00 = p00 + j * p01 + k * p02
+            p01 = p01 + j * p11 + k * p12
+            p02 = p02 + j * p12 + k * p22
+            p00 = r00 + j * p01 + k * p02 + qw
+            p11 = p11 + qi * a_nom * a_nom * dt
+            p22 = p22 + qb
+            s = p00 + rg
+            k0 = p00 / s
+            k1 = g * p01 / s
+            k2 = gb * p02 / s
+            innov = meas - w_pred
+            st[_S_W + i] = w_pred + k0 * innov
+            ai = ai + k1 * innov
+            lo, hi = a_nom / (1.0 + env), a_nom / (1.0 - env)
+            ai = lo if ai < lo else ai
+            ai = hi if ai > hi else ai
+            st[_S_A + i] = ai
+            st[_S_B + i] = bi + k2 * innov
+            a00, a01, a02 = p00 - k0 * p00, p01 - k0 * p01, p02 - k0 * p02
+            a10, a11, a12 = p01 - k1 * p00, p11 - k1 * p01, p12 - k1 * p02
+            a20, a22 = p02 - k2 * p00, p22 - k2 * p02
+            st[b6] = a00 - a00 * k0 + k0 * k0 * rg
+            st[b6 + 1] = a01 - a00 * k1 + k0 * k1 * rg
+            st[b6 + 2] = a02 - a00 * k2 + k0 * k2 * rg
+            st[b6 + 3] = a11 - a10 * k1 + k1 * k1 * rg
+            st[b6 + 4] = a12 - a10 * k2 + k1 * k2 * rg
+            st[b6 + 5] = a22 - a20 * k2 + k2 * k2 * rg
+    st[_S_NEW_I] = 1.0                                  # Î from the EKF's 1/I (see `_sync`)
+
+
+class ParameterEstimator(ParameterEstimatorReference):
+    """`ParameterEstimatorReference` on the compiled cycle `_estimator_cycle`: the same
+    parameters, read-outs and results. Call `configure()` after changing `params` in place."""
+
+    def __init__(self, af: Airframe, params: dict[str, float] | None = None):
+        self._inp = np.zeros(_N_IN_E)
+        self._prm = np.zeros(_N_PRM_E)
+        self._st = np.zeros(_N_ST_E)
+        super().__init__(af, params)
+
+    def configure(self, params: dict[str, float] | None = None) -> None:
+        if params:
+            self.params.update({k: float(v) for k, v in params.items() if k in self.defaults})
+        prm, af, p = self._prm, self.af, self.params
+        prm[:_P_M_BASE] = [p[k] for k in _EST_KEYS]
+        prm[_P_M_BASE], prm[_P_IZZ] = af.mass, af.izz
+        prm[_P_A_NOM], prm[_P_A_NOM + 1] = 1.0 / af.ixx, 1.0 / af.iyy
+
+    def reset(self) -> None:
+        super().reset()
+        self.configure()
+        st, af = self._st, self.af
+        st[:_S_DLY] = 0.0
+        st[_S_M] = st[_S_M_EMA] = af.mass
+        st[_S_A], st[_S_A + 1] = 1.0 / af.ixx, 1.0 / af.iyy
+        st[_S_DLY_N] = -1.0                             # no delay line yet
+        self._sync()
+
+    def _sync(self) -> None:
+        """The read-outs from the kernel's state."""
+        st = self._st
+        self._locked = st[_S_LOCKED] >= 0.5
+        self._lam = float(st[_S_LAM])
+        self._m, self._m_ema = float(st[_S_M]), float(st[_S_M_EMA])
+        if st[_S_NEW_I] >= 0.5:                         # (until the EKF ran: the nominal Î)
+            st[_S_NEW_I] = 0.0
+            ixx, iyy = 1.0 / float(st[_S_A]), 1.0 / float(st[_S_A + 1])
+            izz = self.af.izz * self._m_ema / self.m_base
+            I = self._inertia
+            I[0, 0], I[1, 1], I[2, 2] = ixx, iyy, izz
+            self.inertia_diag = (ixx, iyy, izz)
+
+    @property
+    def _b(self) -> list:
+        """The EKFs' thrust lever arms (b_x, b_y) [m]."""
+        return self._st[_S_B:_S_B + 2].tolist()
+
+    @_b.setter
+    def _b(self, value) -> None:                        # (the reference's reset writes it)
+        pass
+
+    def lock(self) -> None:
+        super().lock()
+        self._st[_S_LOCKED], self._st[_S_LAM] = 1.0, 0.0
+
+    def update(self, t: float, dt: float, thrust_cmd_total: float, torque_cmd, specific_force_b,
+               gyro_b, R, airborne: bool, landing: bool, saturated: bool = False,
+               speed: float = 0.0) -> None:
+        """`ParameterEstimatorReference.update` through the kernel."""
+        if self._locked:
+            return
+        inp = self._inp
+        f, g = specific_force_b, gyro_b
+        inp[:] = (t, dt, thrust_cmd_total, torque_cmd[0], torque_cmd[1], torque_cmd[2],
+                  f[0], f[1], f[2], g[0], g[1], g[2], R[2][2], airborne, landing, saturated, speed)
+        _estimator_cycle(inp, self._prm, self._st)
+        self._sync()
 
 
 class StateFilter:

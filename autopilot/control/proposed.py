@@ -227,8 +227,7 @@ class ZmpMracCascade:
         self.outer.configure(params)
         self.mrac.configure(params)
         self.zmp.configure(params)
-        self.estimator.params.update({k: float(v) for k, v in params.items()
-                                      if k in ParameterEstimator.defaults})
+        self.estimator.configure(params)
         self.state_filter.configure(params)
         self.alpha_pd = p["ALPHA_PD"] if self.features.contact_gain_expansion else 1.0
         w = (1.0, p["ALLOC_W_RP"], p["ALLOC_W_RP"], p["ALLOC_W_YAW"])

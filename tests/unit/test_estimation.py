@@ -3,8 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from autopilot.control.estimation import ParameterEstimator, StateFilter, _quat_R, learning_fade
+from autopilot.control.estimation import (ParameterEstimator, ParameterEstimatorReference,
+                                          StateFilter, _quat_R, learning_fade)
 from landing_contract.airframe import NOMINAL as AF
 
 DT = 1e-3
@@ -203,3 +206,31 @@ def test_state_filter_off_passes_the_estimate_through():
     p, v, R, w = sf.update((1, 2, 3), (4, 5, 6), q, (0.1, 0.2, 0.3), (0, 0, G), (0, 0, 0), DT)
     assert p.tolist() == [1, 2, 3] and v.tolist() == [4, 5, 6] and w.tolist() == [0.1, 0.2, 0.3]
     np.testing.assert_allclose(R, _quat_R(*q), atol=1e-15)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([0.0, 0.003, 0.007, 0.0125]),
+       st.booleans(), st.sampled_from([0.2, 0.6, 4.0]), st.floats(0.0, 0.3))
+def test_kernel_computes_the_reference_estimator(seed, delay, jitter, window, p_pause):
+    """`ParameterEstimator` (the kernel `_estimator_cycle`) against `ParameterEstimatorReference`
+    on random command/IMU streams with step jitter (the delay line rebuilt), pauses on the
+    ground, saturation and speed gates, a landing: the same estimates every cycle."""
+    rng = np.random.default_rng(seed)
+    prm = {"EST_ACT_DLY": delay, "EST_WIN": window, "EST_FADE_TAU": 0.05, "EST_T_ON": 0.02}
+    ker, ref = ParameterEstimator(AF, prm), ParameterEstimatorReference(AF, prm)
+    t, n = 0.0, 1500
+    land_at = rng.integers(n // 2, 2 * n)
+    for k in range(n):
+        dt = DT * (1.0 + (rng.uniform(-0.3, 0.3) if jitter else 0.0))
+        t += dt
+        c = np.linalg.qr(rng.normal(size=(3, 3)))[0] if rng.uniform() < 0.1 else np.eye(3)
+        args = (t, dt, rng.uniform(5, 15), rng.normal(0, 0.05, 3), rng.normal(0, 1, 3) + (0, 0, 9.8),
+                rng.normal(0, 0.3, 3), c, k > 20 and rng.uniform() > p_pause, k >= land_at,
+                rng.uniform() < p_pause, abs(rng.normal(0, 0.3)))
+        ker.update(*args)
+        ref.update(*args)
+        assert ker.locked == ref.locked and ker.learning_gain == ref.learning_gain
+        assert ker.mass == ref.mass and ker.mass_raw == ref.mass_raw, k
+        assert ker.inertia_diag == ref.inertia_diag, k
+        np.testing.assert_array_equal(ker.inertia, ref.inertia)
+    assert ker._b == ref._b
