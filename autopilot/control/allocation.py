@@ -46,6 +46,8 @@ import scipy.sparse as sp
 
 from landing_contract.airframe import Airframe
 
+from .jit import MAT, VEC, helper, kernel, types
+
 __all__ = ["Allocation", "Allocator", "beta_act", "allocate", "allocator_for",
            "wrench_from_thrust", "yaw_coefficients"]
 
@@ -114,6 +116,15 @@ class Allocator:
         self._solvers: dict[tuple[bool, ...], osqp.OSQP] = {}
         self._patterns: dict[tuple[bool, ...], tuple] = {}
         self.qp_calls = 0
+        # the kernel's reads: per sign pattern (bit i: rotor i forward) B, G = BᵀWB, BᵀW
+        # (`_pattern`'s numbers), and (l, f_min, f_max, consistent, analytic_bounding, kf, kr)
+        pats = [self._pattern([1 if k >> i & 1 else -1 for i in range(4)]) for k in range(16)]
+        self._kB, self._kG, self._kBtW = (np.ascontiguousarray(np.array([p[j] for p in pats]).reshape(64, 4))
+                                          for j in range(3))
+        self._kprm = np.array([self.l, self.f_min, self.f_max, float(self.consistent),
+                               float(self.analytic_bounding), *self._kf, *self._kr])
+        self._kin = np.zeros(_K_N_IN)
+        self._kout = np.zeros(4)
 
     # -- analytic inverse ------------------------------------------------------------------
     def _solve_pattern(self, T, tx, ty, tz, s):
@@ -292,7 +303,20 @@ class Allocator:
                        ) -> tuple[list[float], bool, bool]:
         """`allocate` for the 1 kHz path: (F as a list, used_qp, saturated), nothing else built.
         `f_low` (and `f_high`) may also be per-rotor sequences of four bounds, each within
-        [f_min, f_max]."""
+        [f_min, f_max]. Stages 1-2 run in the kernel `_allocate_cycle` (the same operations as
+        `_allocate`, its readable version); where it needs OSQP, `_allocate` does it all."""
+        inp = self._kin
+        if f_high is not None:
+            kind, lo4, hi4 = 2.0, f_low, f_high
+        elif f_low is not None:
+            kind, lo4, hi4 = 1.0, (f_low,) * 4, _NAN4
+        else:
+            kind, lo4, hi4 = 0.0, _NAN4, _NAN4
+        inp[:] = (*U, *((1, 1, 1, 1) if spin_sign is None else spin_sign),
+                  *(_NAN4 if fixed is None else fixed), *lo4, *hi4, kind)
+        st = _allocate_cycle(inp, self._kprm, self._kB, self._kG, self._kBtW, self._kout)
+        if st >= 0:                                     # inverse or bounded stage: done
+            return self._kout.tolist(), False, st == 1
         F, used_qp, sat, _, _, _, _, _ = self._allocate(U, spin_sign, fixed, f_low, f_high)
         return F, used_qp, sat
 
@@ -468,3 +492,239 @@ def allocate(U: np.ndarray, spin_sign: np.ndarray, af: Airframe,
              fixed: np.ndarray | None = None) -> Allocation:
     """Module wrapper around a cached `Allocator(af)` (one per airframe object)."""
     return allocator_for(af).allocate(U, spin_sign, fixed)
+
+
+# -- the compiled stages 1-2 -------------------------------------------------------------------
+# `inp` of `_allocate_cycle`: U (4), the predicted signs (4), held thrusts (4, NaN free), lower
+# and upper bounds (4 each, NaN: none), their kind (0: [f_min, f_max], 1: a scalar f_low,
+# 2: per-rotor bounds)
+(_K_U, _K_S, _K_FIXED, _K_LO, _K_HI, _K_KIND, _K_N_IN) = (0, 4, 8, 12, 16, 20, 21)
+_NAN4 = (math.nan,) * 4
+
+
+@helper
+def _k_solve(T, tx, ty, tz, s, prm, F):
+    """`Allocator._solve_pattern` into F."""
+    l = prm[0]
+    k1 = prm[5] if s[0] > 0 else prm[9]
+    k2 = prm[6] if s[1] > 0 else prm[10]
+    k3 = prm[7] if s[2] > 0 else prm[11]
+    k4 = prm[8] if s[3] > 0 else prm[12]
+    p = 0.5 * ty / l
+    q = 0.5 * tx / l
+    a = (tz - p * (k3 - k1) - 0.5 * T * (k2 + k4) - q * (k4 - k2)) / (k1 + k3 - k2 - k4)
+    b = 0.5 * T - a
+    F[0], F[1], F[2], F[3] = a - p, b - q, a + p, b + q
+
+
+@helper
+def _k_consistent(F, s) -> bool:
+    """`Allocator._consistent`."""
+    for i in range(4):
+        if (s[i] > 0 and F[i] < -_SIGN_TOL) or (s[i] < 0 and F[i] > _SIGN_TOL):
+            return False
+    return True
+
+
+@helper
+def _k_inverse(T, tx, ty, tz, s, prm, F):
+    """`Allocator._inverse`: F and s (in place) of the self-consistent sign pattern."""
+    _k_solve(T, tx, ty, tz, s, prm, F)
+    if prm[3] < 0.5 or _k_consistent(F, s):
+        return
+    l = prm[0]
+    p, q, h = 0.5 * ty / l, 0.5 * tx / l, 0.5 * T
+    bps = np.array([p, -p, h - q, h + q])
+    bps.sort()
+    reps = np.array([bps[0] - 1.0, 0.5 * (bps[0] + bps[1]), 0.5 * (bps[1] + bps[2]),
+                     0.5 * (bps[2] + bps[3]), bps[3] + 1.0])
+    Ft = np.empty(4)
+    stt = np.empty(4)
+    for a in reps:
+        stt[0] = 1.0 if a - p >= 0.0 else -1.0
+        stt[1] = 1.0 if h - a - q >= 0.0 else -1.0
+        stt[2] = 1.0 if a + p >= 0.0 else -1.0
+        stt[3] = 1.0 if h - a + q >= 0.0 else -1.0
+        _k_solve(T, tx, ty, tz, stt, prm, Ft)
+        if _k_consistent(Ft, stt):
+            for i in range(4):
+                F[i], s[i] = Ft[i], stt[i]
+            return
+    _k_solve(T, tx, ty, tz, s, prm, F)          # non-alternating layouts: keep the prediction
+
+
+@helper
+def _k_spd(N, g, n, x):
+    """`_spd1` .. `_spd4`: elimination without pivoting, then back substitution, on the
+    leading n x n of N and n of g (both overwritten), into x."""
+    for j in range(n):
+        for r in range(j + 1, n):
+            f = N[r, j] / N[j, j]
+            if f != 0.0:
+                for k in range(j + 1, n):
+                    N[r, k] -= f * N[j, k]
+                g[r] -= f * g[j]
+    for i in range(n - 1, -1, -1):
+        acc = g[i]
+        for k in range(i + 1, n):
+            acc -= N[i, k] * x[k]
+        x[i] = acc / N[i, i]
+
+
+@helper
+def _k_pin_and_solve(G, c, F, free, state, lo, hi, allow_pin) -> bool:
+    """`Allocator._pin_and_solve` (G the pattern's 4 rows)."""
+    act = np.empty(4, dtype=np.int64)
+    N = np.empty((4, 4))
+    rhs = np.empty(4)
+    x = np.empty(4)
+    for _ in range(5):
+        na = 0
+        for i in range(4):
+            if free[i] and state[i] == 0:
+                act[na] = i
+                na += 1
+        if na > 0:
+            for a in range(na):
+                j = act[a]
+                acc = c[j]
+                for m in range(4):
+                    inact = True
+                    for b in range(na):
+                        if act[b] == m:
+                            inact = False
+                    if inact:
+                        acc -= G[j, m] * F[m]
+                rhs[a] = acc
+                for b in range(na):
+                    N[a, b] = G[j, act[b]]
+            _k_spd(N, rhs, na, x)
+            for a in range(na):
+                F[act[a]] = x[a]
+        crossed = False
+        for a in range(na):
+            j = act[a]
+            if F[j] > hi[j]:
+                F[j], state[j], crossed = hi[j], 1, True
+            elif F[j] < lo[j]:
+                F[j], state[j], crossed = lo[j], -1, True
+        if not crossed:
+            return True
+        if not allow_pin:
+            return False
+    return False
+
+
+@helper
+def _k_kkt_ok(G, c, F, state) -> bool:
+    """`Allocator._kkt_ok`."""
+    for i in range(4):
+        if state[i] != 0:
+            g = G[i, 0] * F[0] + G[i, 1] * F[1] + G[i, 2] * F[2] + G[i, 3] * F[3] - c[i]
+            if (state[i] > 0 and g > _KKT_TOL) or (state[i] < 0 and g < -_KKT_TOL):
+                return False
+    return True
+
+
+@helper
+def _k_bounded(U, s, free, lo, hi, prm, PB, PG, PW, F, state) -> bool:
+    """`Allocator._bounded` without the OSQP stage: False where it would need it."""
+    k = 0
+    for i in range(4):
+        if s[i] > 0:
+            k |= 1 << i
+    G = PG[4 * k:4 * k + 4]
+    W = PW[4 * k:4 * k + 4]
+    c = np.empty(4)
+    for i in range(4):
+        c[i] = W[i, 0] * U[0] + W[i, 1] * U[1] + W[i, 2] * U[2] + W[i, 3] * U[3]
+        F[i] = lo[i] if not free[i] else 0.0
+        state[i] = 0
+    return _k_pin_and_solve(G, c, F, free, state, lo, hi, prm[4] >= 0.5) and _k_kkt_ok(G, c, F, state)
+
+
+@kernel(types.int64(VEC, VEC, MAT, MAT, MAT, VEC))
+def _allocate_cycle(inp, prm, PB, PG, PW, out):
+    """`Allocator._allocate`'s stages 1-2 (the analytic inverse, the active-sign bounding step,
+    the consistent re-solve) on flat arrays (slots `_K_*`; prm = l, f_min, f_max, consistent,
+    analytic_bounding, kf (4), kr (4)): F into `out` and 0 (1: saturated), or -1 where
+    `_allocate` must run its OSQP stage."""
+    U = np.empty(4)
+    for i in range(4):
+        v = inp[_K_U + i]
+        U[i] = v if math.isfinite(v) else 0.0
+    T, tx, ty, tz = U[0], U[1], U[2], U[3]
+    s = np.empty(4)
+    for i in range(4):
+        s[i] = 1.0 if inp[_K_S + i] >= 0 else -1.0
+    f_min, f_max = prm[1], prm[2]
+    kind = inp[_K_KIND]
+    lo = np.empty(4)
+    hi = np.empty(4)
+    if kind > 1.5:                                      # per-rotor bounds
+        for i in range(4):
+            lo[i] = min(max(inp[_K_LO + i], f_min), f_max)
+        for i in range(4):
+            hi[i] = min(max(inp[_K_HI + i], lo[i]), f_max)
+    else:
+        if kind > 0.5:
+            f_min = min(max(inp[_K_LO], prm[1]), f_max)
+        for i in range(4):
+            lo[i], hi[i] = f_min, f_max
+    free = np.empty(4, dtype=np.bool_)
+    all_free = True
+    for i in range(4):
+        v = inp[_K_FIXED + i]
+        free[i] = True
+        if not math.isnan(v):
+            free[i], lo[i], hi[i] = False, v, v          # held: removed from the solve
+            all_free = False
+            if prm[3] >= 0.5:
+                s[i] = 1.0 if v >= 0.0 else -1.0
+    F = np.empty(4)
+    if all_free and kind < 1.5:
+        _k_inverse(T, tx, ty, tz, s, prm, F)
+        a, b = f_min - _BOUND_TOL, f_max + _BOUND_TOL
+        ok = True
+        for i in range(4):
+            if not (a <= F[i] <= b):
+                ok = False
+        if ok:
+            for i in range(4):
+                out[i] = f_min if F[i] < f_min else (f_max if F[i] > f_max else F[i])
+            return 0
+    state = np.empty(4, dtype=np.int64)
+    if not _k_bounded(U, s, free, lo, hi, prm, PB, PG, PW, F, state):
+        return -1
+    if prm[3] >= 0.5:
+        for attempt in range(2):
+            nbad = 0
+            bad = np.zeros(4, dtype=np.bool_)
+            for i in range(4):
+                if free[i] and abs(F[i]) > _SIGN_TOL and (F[i] > 0.0) != (s[i] > 0):
+                    bad[i] = True
+                    nbad += 1
+            if nbad == 0:
+                break
+            if attempt == 0:
+                for i in range(4):
+                    if bad[i]:
+                        s[i] = 1.0 if F[i] > 0.0 else -1.0
+            else:
+                for i in range(4):
+                    if bad[i]:
+                        if s[i] > 0:
+                            lo[i] = 0.0
+                        else:
+                            hi[i] = 0.0
+            if not _k_bounded(U, s, free, lo, hi, prm, PB, PG, PW, F, state):
+                return -1
+    sat = False
+    for i in range(4):
+        if not free[i]:
+            F[i] = lo[i]                               # held rotors come back exactly
+        if free[i] and ((state[i] > 0 and hi[i] == f_max) or (state[i] < 0 and lo[i] == f_min)):
+            sat = True
+    for i in range(4):
+        out[i] = F[i]
+    return 1 if sat else 0

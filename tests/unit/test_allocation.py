@@ -209,3 +209,29 @@ def test_inverse_is_the_unbounded_analytic_stage():
     F = ALLOC.inverse(U)
     np.testing.assert_allclose(wrench_from_thrust(np.array(F), AF), U, atol=1e-9)
     assert min(F) < 0.0
+
+
+_held = st.one_of(st.none(), st.lists(st.one_of(st.just(math.nan), st.floats(AF.f_min, AF.f_max)),
+                                      min_size=4, max_size=4).map(np.array))
+_dirs = st.tuples(*[st.sampled_from([-1, 1])] * 4)
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.floats(-15.0, 40.0), st.floats(-4, 4), st.floats(-4, 4), st.floats(-0.5, 0.5),
+       st.tuples(*[st.sampled_from([-1, 1])] * 4), _held,
+       st.sampled_from(["range", "idle", "land", "dirs"]), _dirs, st.booleans())
+def test_kernel_stages_compute_the_reference_allocation(T, tx, ty, tz, s, fixed, bounds, d,
+                                                        weighted):
+    """`allocate_lists` (the kernel `_allocate_cycle`, OSQP through `_allocate`) against
+    `_allocate` (the readable stages) on random demands, sign predictions, held rotors and each
+    kind of bound proposed uses: the same thrusts, QP use and saturation, bit for bit."""
+    w = (1.0, 100.0, 100.0, 1.0) if weighted else (1.0, 0.1, 0.1, 0.01)
+    ker, ref = Allocator(AF, weights=w), Allocator(AF, weights=w)
+    if bounds == "dirs":
+        args = ([0.2 if di > 0 else -3.3 for di in d], [AF.f_max if di > 0 else -0.2 for di in d])
+    else:
+        args = ({"range": None, "idle": 0.2, "land": -3.3}[bounds],)
+    U = (T, tx, ty, tz)
+    F, qp, sat = ker.allocate_lists(U, list(s), fixed, *args)
+    F_r, qp_r, sat_r, *_ = ref._allocate(U, list(s), fixed, *args)
+    assert F == F_r and qp == qp_r and sat == sat_r
