@@ -58,12 +58,13 @@ import numpy as np
 from landing_contract.airframe import Airframe
 
 from .filters import TrackingDifferentiator
+from .jit import VEC, helper, kernel, types
 
 __all__ = [
     "DEFAULTS", "LATCH_KEYS", "MODE_FREE", "MODE_SEARCH_ALIGN", "MODE_SNAP", "MODE_PERCH",
     "zmp_estimate", "huber_band", "zmp_penetration", "zmp_penetration_rate", "tanh_barrier",
     "rational_gain_expansion", "zmp_error", "zmp_restoring_torque", "kinetic_shock_compressor",
-    "vertical_error_projection", "PhaseLatch", "ZmpAnchoring",
+    "vertical_error_projection", "PhaseLatch", "ZmpAnchoringReference", "ZmpAnchoring",
 ]
 
 #: MAVLink parameters of the ZMP anchoring (Table 1 / spec/PARAMETERS.md unless marked "ours").
@@ -278,8 +279,9 @@ class PhaseLatch:
 # The anchoring logic with its memory
 # --------------------------------------------------------------------------------------------
 
-class ZmpAnchoring:
-    """FHAN-filtered ZMP estimate and Algorithm 1, one `step` per cycle of the contact phase.
+class ZmpAnchoringReference:
+    """FHAN-filtered ZMP estimate and Algorithm 1, one `step` per cycle of the contact phase
+    (the readable version of `ZmpAnchoring`'s kernel `_zmp_cycle`, which computes the same).
 
     Telemetry attributes (0 outside the contact phase): x_raw, y_raw, f_z, x_zmp, y_zmp, vx_zmp,
     vy_zmp, d_x, d_y, d_norm, s_raw, g_zmp, mode, n_legs, latch (its `snap`, `c_solid`),
@@ -401,3 +403,241 @@ class ZmpAnchoring:
     def end_contact(self) -> None:
         """Leave the contact phase: next contact restarts the filter and the latch."""
         self.reset()
+
+
+# --------------------------------------------------------------------------------------------
+# The compiled cycle (`ZmpAnchoring`): the functions above, restated for the kernel (a kernel
+# calls helpers of its own file only; tests/unit/test_zmp.py checks it against the reference)
+# --------------------------------------------------------------------------------------------
+# `inp`: switches (4), specific force (3), gyro (3), v (3), ω (3), m̂, Î (3), ΣF, τ_x, τ_y in
+# force, K_pφ, K_pθ, a_max^-, ĝ, K_pz, K_nn_eff
+(_I_SW, _I_F, _I_G, _I_V, _I_W, _I_M, _I_I, _I_FT, _I_TX, _I_TY, _I_KPP, _I_KPT, _I_ADN, _I_GEST,
+ _I_KPZ, _I_KNN, N_IN) = (0, 4, 7, 10, 13, 16, 17, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29)
+# `prm`
+(_P_EPS, _P_BETA, _P_ALPHA, _P_GBASE, _P_GBOOST, _P_KINV, _P_KDD, _P_KKIN, _P_CBASE, _P_CMAX,
+ _P_CSNAP, _P_KGRAV, _P_FZMIN, _P_CLAMP, _P_HCOM, _P_L, _P_DT, _P_TDR, _P_TDH, _P_HINGE, _P_LATCH,
+ _P_NSOLID, _P_DALIGN, _N_PRM) = range(24)
+# `st`: the previous gyro and whether there is one, the FHAN's x1, x2 (2 each), L_snap, c_solid,
+# then what `ZmpAnchoringReference` keeps for telemetry (in `_TEL` order) and `fixed` (4)
+(_S_GP, _S_HAVE_GP, _S_X1, _S_X2, _S_SNAP, _S_CSOLID, _S_TEL) = (0, 3, 4, 6, 8, 9, 10)
+_TEL = ("x_raw", "y_raw", "f_z", "x_zmp", "y_zmp", "vx_zmp", "vy_zmp", "d_x", "d_y", "d_norm",
+        "s_raw", "g_zmp", "e_x", "e_y", "mode", "n_legs", "a_vac")
+_S_FIXED = _S_TEL + len(_TEL)
+_N_ST = _S_FIXED + 4
+# `out`: τ_zmp,x, τ_zmp,y, e_pz, hold_vz, whether rotors are hinged (`fixed` then in st)
+N_OUT = 5
+
+
+@helper
+def _fhan2(x1: float, x2: float, r: float, h: float) -> float:
+    """`filters.fhan`."""
+    d = r * h
+    d0 = h * d
+    y = x1 + h * x2
+    if y > d0 or y < -d0:
+        a0 = math.sqrt(d * d + 8.0 * r * abs(y))
+        a = x2 + 0.5 * (a0 - d) * (1.0 if y > 0.0 else -1.0)
+    else:
+        a = x2 + y / h
+    if a > d:
+        return -r
+    if a < -d:
+        return r
+    return -r * a / d
+
+
+@helper
+def _k_penetration_rate(x, y, vx, vy, l, eps):
+    """`zmp_penetration_rate`."""
+    sx = 1.0 if x >= 0.0 else -1.0
+    sy = 1.0 if y >= 0.0 else -1.0
+    xb, yb = sx * x, sy * y
+    s_raw = xb + yb - l
+    if s_raw <= -eps:
+        return 0.0, 0.0, 0.0, 0.0
+    if s_raw >= eps:                                    # `huber_band`
+        s_eff, ds = s_raw, 1.0
+    else:
+        u = s_raw + eps
+        s_eff, ds = u * u / (4.0 * eps), u / (2.0 * eps)
+    vxb, vyb = sx * vx, sy * vy
+    s_dot = ds * (vxb + vyb)
+    delta = 0.5 * s_eff
+    if xb < delta:
+        dx, dy, ddx, ddy = xb, s_eff - xb, vxb, s_dot - vxb
+    elif yb < delta:
+        dx, dy, ddx, ddy = s_eff - yb, yb, s_dot - vyb, vyb
+    else:
+        dx = dy = delta
+        ddx = ddy = 0.5 * s_dot
+    return sx * dx, sy * dy, sx * ddx, sy * ddy
+
+
+@helper
+def _k_zmp_error(x, y, vx, vy, l, prm):
+    """`zmp_error` (lines 6-21) with `tanh_barrier` and `rational_gain_expansion`."""
+    eps = prm[_P_EPS]
+    s_raw = abs(x) + abs(y) - l
+    dx, dy, ddx, ddy = _k_penetration_rate(x, y, vx, vy, l, eps)
+    if s_raw <= -eps:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, s_raw, 0.0
+    d_norm = math.sqrt(dx * dx + dy * dy)
+    beta = prm[_P_BETA]
+    z = beta * (s_raw + 0.5 * eps)
+    if z > _TANH_GUARD:
+        t_v, dt_v = 1.0, 0.0
+    elif z < -_TANH_GUARD:
+        t_v, dt_v = -1.0, 0.0
+    else:
+        t_v = math.tanh(z)
+        dt_v = beta * (1.0 - t_v * t_v)
+    g_boost = prm[_P_GBOOST]
+    g_nom = prm[_P_GBASE] + g_boost * (1.0 + t_v)
+    k_inv, alpha = prm[_P_KINV], prm[_P_ALPHA]
+    eta = g_nom * d_norm * k_inv
+    e2 = eta * eta
+    den = e2 + 3.0 * alpha
+    q = e2 * eta / den
+    root = math.sqrt(1.0 + q * q)
+    dq = (e2 * e2 + 9.0 * alpha * e2) / (den * den)
+    dg_deta = g_nom * q * dq / root
+    g, dg_dgnom, dg_dd = g_nom * root, root + dg_deta * d_norm * k_inv, dg_deta * g_nom * k_inv
+    s_dot = (vx if x >= 0.0 else -vx) + (vy if y >= 0.0 else -vy)
+    d_norm_dot = (dx * ddx + dy * ddy) / d_norm if d_norm > 0.0 else 0.0
+    g_dot = dg_dgnom * g_boost * dt_v * s_dot + dg_dd * d_norm_dot
+    kdd = prm[_P_KDD]
+    ex = -g * dx - (g * ddx + g_dot * dx) * kdd
+    ey = -g * dy - (g * ddy + g_dot * dy) * kdd
+    return ex, ey, dx, dy, d_norm, s_raw, g
+
+
+@kernel(types.void(VEC, VEC, VEC, VEC))
+def _zmp_cycle(inp, prm, st, out):
+    """One cycle of `ZmpAnchoringReference.step` (Eq. 5-6, the FHAN, Algorithm 1) on flat
+    arrays (slots above)."""
+    n_legs = 0
+    for i in range(4):
+        if inp[_I_SW + i] != 0.0:
+            n_legs += 1
+    gx, gy, gz = inp[_I_G], inp[_I_G + 1], inp[_I_G + 2]
+    if st[_S_HAVE_GP] < 0.5:
+        al0 = al1 = 0.0
+    else:
+        inv = 1.0 / prm[_P_DT]
+        al0, al1 = (gx - st[_S_GP]) * inv, (gy - st[_S_GP + 1]) * inv
+    st[_S_GP], st[_S_GP + 1], st[_S_GP + 2], st[_S_HAVE_GP] = gx, gy, gz, 1.0
+    # Eq. 5-6 (`zmp_estimate`)
+    mass, ixx, iyy, izz = inp[_I_M], inp[_I_I], inp[_I_I + 1], inp[_I_I + 2]
+    h_com = prm[_P_HCOM]
+    fx = mass * inp[_I_F]
+    fy = mass * inp[_I_F + 1]
+    fz = mass * inp[_I_F + 2] - inp[_I_FT]
+    tx = ixx * al0 + (izz - iyy) * gy * gz - inp[_I_TX]
+    ty = iyy * al1 + (ixx - izz) * gz * gx - inp[_I_TY]
+    den = fz if fz > prm[_P_FZMIN] else prm[_P_FZMIN]
+    xr, yr = (-h_com * fx - ty) / den, (-h_com * fy + tx) / den
+    c = prm[_P_CLAMP]
+    xr = c if xr > c else (-c if xr < -c else xr)
+    yr = c if yr > c else (-c if yr < -c else yr)
+    # the FHAN (`TrackingDifferentiator.step_lists`)
+    r, h, dt = prm[_P_TDR], prm[_P_TDH], prm[_P_DT]
+    for i in range(2):
+        a1, a2 = st[_S_X1 + i], st[_S_X2 + i]
+        fh = _fhan2(a1 - (xr if i == 0 else yr), a2, r, h)
+        st[_S_X1 + i], st[_S_X2 + i] = a1 + dt * a2, a2 + dt * fh
+    x, y, vx, vy = st[_S_X1], st[_S_X1 + 1], st[_S_X2], st[_S_X2 + 1]
+    l = prm[_P_L]
+    ex, ey, dx, dy, d_norm, s_raw, g = _k_zmp_error(x, y, vx, vy, l, prm)
+    # lines 24-29 (`PhaseLatch.update`)
+    c_solid = st[_S_CSOLID] + 1.0 if n_legs >= 3 else 0.0
+    snap = st[_S_SNAP] >= 0.5
+    if c_solid >= prm[_P_NSOLID] or n_legs == 0:
+        snap = False
+    if prm[_P_LATCH] >= 0.5 and 1 <= n_legs <= 2 and d_norm < prm[_P_DALIGN]:
+        snap = True
+    st[_S_CSOLID], st[_S_SNAP] = c_solid, 1.0 if snap else 0.0
+    # lines 31-46
+    a_dn = abs(inp[_I_ADN])
+    hinged = False
+    tzx = tzy = 0.0
+    if not snap and n_legs <= 2:                        # Mode 1: Search & Align
+        if n_legs >= 1:                                 # line 32, `zmp_restoring_torque`
+            k = mass * l
+            tzx, tzy = -ey * inp[_I_KPP] * k, ex * inp[_I_KPT] * k
+        v2 = inp[_I_V] * inp[_I_V] + inp[_I_V + 1] * inp[_I_V + 1] + inp[_I_V + 2] * inp[_I_V + 2]
+        w2 = inp[_I_W] * inp[_I_W] + inp[_I_W + 1] * inp[_I_W + 1] + inp[_I_W + 2] * inp[_I_W + 2]
+        ek = (v2 + w2) * prm[_P_KKIN]                   # `kinetic_shock_compressor`
+        c_dyn = prm[_P_CBASE] if ek < 1.0 else prm[_P_CBASE] * math.sqrt(math.sqrt(ek))
+        c_dyn = c_dyn if c_dyn < prm[_P_CMAX] else prm[_P_CMAX]
+        a_vac = a_dn * c_dyn
+        hold = False
+        mode = MODE_SEARCH_ALIGN
+    else:                                               # Mode 2: Impact & Perch
+        hold = True
+        if snap and n_legs <= 2:                        # lines 38-40
+            a_vac = a_dn * prm[_P_CMAX] * prm[_P_CSNAP]
+            for i in range(4):
+                st[_S_FIXED + i] = prm[_P_HINGE] if inp[_I_SW + i] != 0.0 else math.nan
+            hinged = True
+            mode = MODE_SNAP
+        else:                                           # line 42
+            a_vac = a_dn * prm[_P_CMAX]
+            mode = MODE_PERCH
+    e_pz = -(a_vac + inp[_I_GEST] * prm[_P_KGRAV]) / (inp[_I_KPZ] * inp[_I_KNN])   # line 46
+    b = _S_TEL
+    st[b], st[b + 1], st[b + 2], st[b + 3], st[b + 4], st[b + 5] = xr, yr, fz, x, y, vx
+    st[b + 6], st[b + 7], st[b + 8], st[b + 9], st[b + 10], st[b + 11] = vy, dx, dy, d_norm, s_raw, g
+    st[b + 12], st[b + 13], st[b + 14], st[b + 15], st[b + 16] = ex, ey, mode, n_legs, a_vac
+    out[0], out[1], out[2] = tzx, tzy, e_pz
+    out[3], out[4] = 1.0 if hold else 0.0, 1.0 if hinged else 0.0
+
+
+class ZmpAnchoring(ZmpAnchoringReference):
+    """`ZmpAnchoringReference` on the compiled cycle `_zmp_cycle`: the same parameters, results
+    and telemetry attributes. `cycle()` is the 1 kHz path: the caller writes `inp`."""
+
+    def __init__(self, af: Airframe, params: dict, phase_latch: bool = True, dt: float = 1e-3):
+        self.inp = np.zeros(N_IN)
+        self.out = np.zeros(N_OUT)
+        self._prm = np.zeros(_N_PRM)
+        self._st = np.zeros(_N_ST)
+        super().__init__(af, params, phase_latch, dt)
+
+    def configure(self, params: dict) -> None:
+        super().configure(params)
+        p, af, lt = self.p, self.af, self.latch
+        self._prm[:] = (p["ZMP_EPS"], p["BETA_ZMP"], p["ALPHA_ZMP"], p["G_BASE"], p["G_BOOST"],
+                        p["K_INV_COMP"], p["K_D_DIV"], p["K_KIN"], p["C_BASE"], p["C_MAX"],
+                        p["C_SNAP"], p["K_GRAV_SCALE"], p["FZ_MIN"], p["ZMP_CLAMP"], af.h_com,
+                        af.arm, self.dt, self.td.r, self.td.h, self.f_hinge, lt.enabled,
+                        lt.n_solid, lt.d_align)
+
+    def reset(self) -> None:
+        super().reset()
+        self._st[:] = 0.0
+        self._st[_S_FIXED:_S_FIXED + 4] = math.nan
+
+    def cycle(self) -> tuple:
+        """One cycle from `inp` -> (τ_zmp,x, τ_zmp,y, e_pz, hold_vz, fixed or None)."""
+        _zmp_cycle(self.inp, self._prm, self._st, self.out)
+        st = self._st
+        (self.x_raw, self.y_raw, self.f_z, self.x_zmp, self.y_zmp, self.vx_zmp, self.vy_zmp,
+         self.d_x, self.d_y, self.d_norm, self.s_raw, self.g_zmp, self.e_x, self.e_y, mode, n_legs,
+         self.a_vac, f0, f1, f2, f3) = st[_S_TEL:].tolist()
+        self.mode, self.n_legs = int(mode), int(n_legs)
+        self.latch.snap, self.latch.c_solid = bool(st[_S_SNAP] >= 0.5), int(st[_S_CSOLID])
+        tx, ty, e_pz, hold, hinged = self.out.tolist()
+        fixed = None
+        if hinged >= 0.5:
+            fixed = self.fixed
+            fixed[:] = (f0, f1, f2, f3)
+        return tx, ty, e_pz, hold >= 0.5, fixed
+
+    def step(self, switches, specific_force, gyro, v, omega, mass: float, inertia,
+             thrust_total: float, tau_thrust_x: float, tau_thrust_y: float,
+             kp_phi: float, kp_theta: float, a_max_dn: float, g_est: float, kp_z: float,
+             k_nn_eff: float):
+        """`ZmpAnchoringReference.step` through the kernel (same arguments and results)."""
+        self.inp[:] = (*switches, *specific_force, *gyro, *v, *omega, mass, *inertia, thrust_total,
+                       tau_thrust_x, tau_thrust_y, kp_phi, kp_theta, a_max_dn, g_est, kp_z, k_nn_eff)
+        return self.cycle()

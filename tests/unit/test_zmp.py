@@ -295,3 +295,37 @@ def test_anchoring_without_latch_never_hinges():
     for _ in range(10):
         out = _step(z, (True, True, False, False), (0.0, 0.0, GRAVITY))
         assert out[4] is None and z.mode == MODE_SEARCH_ALIGN
+
+
+_v3 = st.tuples(*[st.floats(-3.0, 3.0)] * 3)
+_zmp_cycle_inputs = st.tuples(
+    st.tuples(*[st.booleans()] * 4), st.tuples(st.floats(-20, 20), st.floats(-20, 20), st.floats(-5, 40)),
+    _v3, _v3, _v3, st.floats(0.6, 1.6), st.floats(0.0, 25.0), st.floats(-0.5, 0.5),
+    st.floats(-0.5, 0.5), st.floats(5.0, 40.0))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(_zmp_cycle_inputs, min_size=1, max_size=60), st.booleans(),
+       st.sampled_from([0.127, 0.01]))
+def test_kernel_computes_the_reference_anchoring(seq, latch, td_h):
+    """`ZmpAnchoring` (the kernel `_zmp_cycle`) against `ZmpAnchoringReference` over random
+    contact-phase sequences (switch patterns, IMU, commands), with and without the latch and
+    with a FHAN fast enough to leave the support polygon: the same torques, e_pz, hold, hinge
+    and telemetry, bit for bit."""
+    from autopilot.control.zmp import ZmpAnchoring, ZmpAnchoringReference
+
+    prm = {**DEFAULTS, "ZMP_TD_H": td_h}
+    ker = ZmpAnchoring(NOMINAL, prm, phase_latch=latch)
+    ref = ZmpAnchoringReference(NOMINAL, prm, phase_latch=latch)
+    inertia = (NOMINAL.ixx, NOMINAL.iyy, NOMINAL.izz)
+    for sw, f, g, v, w, m, ft, tx, ty, knn in seq:
+        args = (sw, f, g, v, w, m, inertia, ft, tx, ty, 1.7, 1.7, -17.7, 9.81, 1.15 * 1.7875, knn)
+        a, b = ker.step(*args), ref.step(*args)
+        assert a[:4] == b[:4]
+        assert (a[4] is None) == (b[4] is None)
+        if a[4] is not None:
+            np.testing.assert_array_equal(a[4], b[4])
+        for name in ("x_raw", "y_raw", "f_z", "x_zmp", "y_zmp", "vx_zmp", "vy_zmp", "d_x", "d_y",
+                     "d_norm", "s_raw", "g_zmp", "e_x", "e_y", "mode", "n_legs", "a_vac"):
+            assert getattr(ker, name) == getattr(ref, name), name
+        assert ker.latch.snap == ref.latch.snap and ker.latch.c_solid == ref.latch.c_solid
