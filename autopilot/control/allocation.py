@@ -38,6 +38,7 @@ rotor thrust"; default w = (1, 1, 1, 0.1): yaw is given up first. Not given by t
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -312,8 +313,8 @@ class Allocator:
             kind, lo4, hi4 = 1.0, (f_low,) * 4, _NAN4
         else:
             kind, lo4, hi4 = 0.0, _NAN4, _NAN4
-        inp[:] = (*U, *((1, 1, 1, 1) if spin_sign is None else spin_sign),
-                  *(_NAN4 if fixed is None else fixed), *lo4, *hi4, kind)
+        _K_IN.pack_into(inp, 0, *U, *((1, 1, 1, 1) if spin_sign is None else spin_sign),
+                        *(_NAN4 if fixed is None else fixed), *lo4, *hi4, kind)
         st = _allocate_cycle(inp, self._kprm, self._kB, self._kG, self._kBtW, self._kout)
         if st >= 0:                                     # inverse or bounded stage: done
             return self._kout.tolist(), False, st == 1
@@ -500,6 +501,7 @@ def allocate(U: np.ndarray, spin_sign: np.ndarray, af: Airframe,
 # 2: per-rotor bounds)
 (_K_U, _K_S, _K_FIXED, _K_LO, _K_HI, _K_KIND, _K_N_IN) = (0, 4, 8, 12, 16, 20, 21)
 _NAN4 = (math.nan,) * 4
+_K_IN = struct.Struct(f"<{_K_N_IN}d")
 
 
 @helper

@@ -51,13 +51,14 @@ measurements were taken (the previous cycle's output).
 from __future__ import annotations
 
 import math
+import struct
 from collections import deque
 
 import numpy as np
 
 from landing_contract.airframe import Airframe
 
-from .jit import F8, VEC, helper, kernel, types
+from .jit import VEC, helper, kernel, types
 
 __all__ = ["ParameterEstimator", "ParameterEstimatorReference", "StateFilter", "learning_fade"]
 
@@ -299,6 +300,7 @@ assert _EST_KEYS[_P_V_MAX] == "EST_V_MAX" and len(_EST_KEYS) == _P_M_BASE
     0, 1, 2, 3, 4, 5, 6, 7, 9, 11, 13, 25, 26, 27, 28, 29, 30)
 _DLY_CAP = 1024                                     # entries: EST_ACT_DLY up to ~1 s at 1 kHz
 _N_ST_E = _S_DLY + 4 * _DLY_CAP
+_IN_E = struct.Struct("<17d")
 # `inp`: t, dt, u1, τ (3), specific force (3), gyro (3), R_zz, airborne, landing, saturated, ‖v‖
 (_I_T, _I_DT, _I_U1, _I_TAU, _I_F, _I_G, _I_RZZ, _I_AIR, _I_LAND, _I_SAT, _I_SPEED,
  _N_IN_E) = (0, 1, 2, 3, 6, 9, 12, 13, 14, 15, 16, 17)
@@ -506,9 +508,8 @@ class ParameterEstimator(ParameterEstimatorReference):
         if self._locked:
             return
         inp = self._inp
-        f, g = specific_force_b, gyro_b
-        inp[:] = (t, dt, thrust_cmd_total, torque_cmd[0], torque_cmd[1], torque_cmd[2],
-                  f[0], f[1], f[2], g[0], g[1], g[2], R[2][2], airborne, landing, saturated, speed)
+        _IN_E.pack_into(inp, 0, t, dt, thrust_cmd_total, *torque_cmd, *specific_force_b, *gyro_b,
+                        R[2][2], airborne, landing, saturated, speed)
         _estimator_cycle(inp, self._prm, self._st)
         self._sync()
 
@@ -584,6 +585,7 @@ class StateFilter:
 
     def reset(self) -> None:
         self._live = False
+        self._meas = np.zeros(_MEAS.size // 8)
         self._st = np.zeros(19)                 # p̂, v̂, q̂ of `_complementary_step`, then R̂
         self._out = ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0],
                      [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0])
@@ -625,14 +627,15 @@ class StateFilter:
             st = self._st
             st[0:3], st[3:6], st[6:10] = p_meas, v_meas, q_meas
         gx, gy, gz = gyro
-        _complementary_step(*p_meas, *v_meas, *q_meas, gx, gy, gz, *specific_force, self.dt,
-                            self._st, self._prm)
+        _MEAS.pack_into(self._meas, 0, *p_meas, *v_meas, *q_meas, gx, gy, gz, *specific_force,
+                        self.dt)
+        _complementary_step(self._meas, self._st, self._prm)
         o = self._st.tolist()
         p, v, q = o[0:3], o[3:6], o[6:10]
         R = [o[10:13], o[13:16], o[16:19]]
         omega = [gx, gy, gz]
         self._out = (p, v, q, R, omega)
-        return p[:], v[:], R, omega
+        return p, v, R, omega                   # (fresh lists; nothing here changes them)
 
 
 @helper
@@ -643,11 +646,17 @@ def _quat_r9(w: float, x: float, y: float, z: float):
             2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
 
 
-@kernel(types.void(*([F8] * 17), VEC, VEC))
-def _complementary_step(pm0, pm1, pm2, vm0, vm1, vm2, mw, mx, my, mz, gx, gy, gz, fx, fy, fz, dt,
-                        st, prm):
-    """One cycle of `StateFilter` (see its docstring): st = (p̂, v̂, q̂) in and out, followed by
-    the new q̂'s R row by row; prm = (K00, K01, K10, K11, k_att, g)."""
+_MEAS = struct.Struct("<17d")        # `_complementary_step`'s meas: p, v, q, gyro, f_imu, dt
+
+
+@kernel(types.void(VEC, VEC, VEC))
+def _complementary_step(meas, st, prm):
+    """One cycle of `StateFilter` (see its docstring): meas = (p, v, q of the estimator, gyro,
+    specific force, dt); st = (p̂, v̂, q̂) in and out, followed by the new q̂'s R row by row;
+    prm = (K00, K01, K10, K11, k_att, g)."""
+    pm0, pm1, pm2, vm0, vm1, vm2 = meas[0], meas[1], meas[2], meas[3], meas[4], meas[5]
+    mw, mx, my, mz, gx, gy, gz = meas[6], meas[7], meas[8], meas[9], meas[10], meas[11], meas[12]
+    fx, fy, fz, dt = meas[13], meas[14], meas[15], meas[16]
     # Attitude: propagate with the gyro, then correct towards the estimate.
     w, x, y, z = st[6], st[7], st[8], st[9]
     h = 0.5 * dt

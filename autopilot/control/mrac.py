@@ -70,6 +70,7 @@ only the linear part, K_nn_eff K_d r̄_c - u_rob with Ẑ = 0, i.e. a plain PD o
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -220,6 +221,7 @@ class Mrac:
         self.r_bar = (0.0, 0.0, 0.0, 0.0)
         self.u_base = (0.0,) * 6
         self.nn_out = (0.0,) * 4                        # Ŵᵀ Φ on z, φ, θ, ψ (Eq. 13)
+        self.norms = (0.0, 0.0, float(self._st[_V_NORM]))
 
     @property
     def W(self) -> np.ndarray:
@@ -245,9 +247,9 @@ class Mrac:
         Returns (u_nn3, τ_x, τ_y, τ_z): the z pseudo-acceleration of Eq. 15 [m/s²] and τ_mrac
         of Eq. 14 [N m]. Then integrates Eq. 17-19 one step (`_mrac_cycle`).
         """
-        ref, x = self.ref, self.x
-        ref[:] = (*e_p, *e_v, *p_ref, *v_ref, *a_ref, *eta_ref, *eta_ref_d, *eta_ref_dd)
-        x[:] = (*eta, *omega, mass, *inertia, pd_scale, bool(boost))
+        ref = self.ref
+        _REF.pack_into(ref, 0, *e_p, *e_v, *p_ref, *v_ref, *a_ref, *eta_ref, *eta_ref_d, *eta_ref_dd)
+        X.pack_into(self.x, 0, *eta, *omega, mass, *inertia, pd_scale, bool(boost))
         res = self.cycle(ref)
         return res
 
@@ -257,7 +259,8 @@ class Mrac:
         res = _mrac_cycle(ref, self.x, self._prm, self._st, self._XX, self._PH, self.V, self._Wa,
                           self._out)
         (self.r_norm, rz, r3, r4, r5, y0, y1, y2, y3, self.k_nn_eff,
-         u2, u3, u4, u5) = self._out.tolist()
+         u2, u3, u4, u5, c1, w, v) = self._out.tolist()
+        self.norms = (c1, w, v)                         # ĉ1, ‖Ŵ‖_F, ‖V̂‖_F after the step
         self.r_bar = (rz, r3, r4, r5)
         self.nn_out = (y0, y1, y2, y3)
         self.u_base = (0.0, 0.0, u2, u3, u4, u5)
@@ -289,12 +292,13 @@ class Mrac:
 # `_st`: the adaptive scalars
 (_C1, _GP, _SVP, _C1FP, _HAVE_C1FP, _HAVE_PREV, _BOOST_PREV, _W_NORM, _V_NORM,
  _N_ST) = (0, 1, 5, 6, 7, 8, 9, 10, 11, 12)
-_N_OUT_K = 14                                           # `_out`: see `Mrac.update`
+_N_OUT_K = 17                                           # `_out`: see `Mrac.cycle`
 # `ref` of `_mrac_cycle`: e_p, e_v, p_ref, v_ref, a_ref, η_ref, η̇_ref, η̈_ref (3 each), the
 # first slots of the outer loop's `out` (`outer._O_*`, checked in tests/unit/test_mrac.py)
 (R_EP, R_EV, R_PREF, R_VREF, R_AREF, R_ETAR, R_ETAD, R_ETADD, N_REF) = range(0, 27, 3)
 # `x`: η (3), ω (3), m̂, Îxx, Îyy, Îzz, α_pd, boost (the contact latch)
 (X_ETA, X_OMEGA, X_MASS, X_INERTIA, X_SCALE, X_BOOST, N_X) = (0, 3, 6, 7, 10, 11, 12)
+X, _REF = struct.Struct(f"<{N_X}d"), struct.Struct(f"<{N_REF}d")   # pack `x`, `ref`
 _TWO_PI = 2.0 * math.pi
 
 # ETD2 (Cox & Matthews 2002) coefficients for dx/dt = a x + f, a scalar: the operations of
@@ -498,4 +502,5 @@ def _mrac_cycle(ref, x, prm, st, XX, PH, V, Wa, out):
     if nn:
         _adapt(rz, r3, r4, r5, nr, sp, cp, s_t, ct, mass, ixx, iyy, izz,
                boost and prm[_BOOST_ON] >= 0.5, prm, st, XX, PH, V, Wa)
+    out[14], out[15], out[16] = st[_C1], st[_W_NORM], st[_V_NORM]
     return u_nn3, tau_x, tau_y, tau_z

@@ -98,6 +98,7 @@ K_nn is the caller's: `proposed` passes Z_B airborne and Eq. 12's K_nn_eff in co
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 
@@ -414,6 +415,7 @@ class OuterLoopReference:
                                                   25, 26, 27)
 # `out`: e_p, e_v, p_ref, v_ref, a_ref, η_ref, η̇_ref, η̈_ref (3 each: the order of the MRAC's
 # inputs, `mrac.X_*`), u1_out, a_raw, a_filt, a_des
+IN = struct.Struct(f"<{N_IN}d")         # packs `inp` (faster than numpy's slice assignment)
 (_O_EP, _O_EV, _O_PREF, _O_VREF, _O_AREF, _O_ETAR, _O_ETAD, _O_ETADD, _O_U1, _O_ARAW, _O_AFILT,
  _O_ADES, N_OUT) = (0, 3, 6, 9, 12, 15, 18, 21, 24, 25, 28, 31, 34)
 # `st`: shaper x1, x2, started; the last airborne v_ref,z; the TD's previous x2, fresh; the LPF's
@@ -663,9 +665,9 @@ class OuterLoop(OuterLoopReference):
                hold_vz: bool = False, lock_td: bool = False, pd_scale: float = 1.0):
         """`OuterLoopReference.update` through the kernel (same arguments, results, attributes)."""
         inp = self.inp
-        inp[:] = (*p, *v, *p_ref, *v_ref, *a_ref, yaw_ref, *eta, mass, k_nn_eff, contact,
-                  0.0 if e_pz_override is None else e_pz_override, e_pz_override is not None,
-                  hold_vz, lock_td, pd_scale)
+        IN.pack_into(inp, 0, *p, *v, *p_ref, *v_ref, *a_ref, yaw_ref, *eta, mass, k_nn_eff, contact,
+                     0.0 if e_pz_override is None else e_pz_override, e_pz_override is not None,
+                     hold_vz, lock_td, pd_scale)
         _outer_cycle(inp, self._prm, self._st, self.out)
         o = self.out.tolist()
         self.e_p, self.e_v = o[_O_EP:_O_EP + 3], o[_O_EV:_O_EV + 3]

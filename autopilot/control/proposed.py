@@ -37,8 +37,10 @@ from .allocation import Allocator
 from .base import Controller, Inputs, Output, register
 from .estimation import ParameterEstimator, StateFilter
 from .mrac import DEFAULTS as MRAC_DEFAULTS
+from .mrac import X as MRAC_X
 from .mrac import DYNAMIC_GAIN_KEYS, NN_KEYS, Mrac, MracConfig
 from .outer import DEFAULTS as OUTER_DEFAULTS
+from .outer import IN as OUTER_IN
 from .outer import _O_ETAR, _O_U1, OuterLoop, euler_zyx, thrust_limits
 from .zmp import DEFAULTS as ZMP_DEFAULTS
 from .zmp import LATCH_KEYS, ZmpAnchoring
@@ -200,6 +202,9 @@ _N_LEGS = {tuple(bool(b >> i & 1) for i in range(4)): (b & 1) + (b >> 1 & 1) + (
            for b in range(16)}                     # switch flags -> N_legs (Alg. 1 line 1)
 
 
+_ZMP_AT_REST = (0.0,) * 16            # the anchoring's telemetry after `ZmpAnchoring.reset`
+
+
 def _floats(a) -> list:
     """A vector of the loop's inputs as a list of floats (`tolist` for its float arrays)."""
     return a.tolist() if type(a) is np.ndarray else [float(c) for c in a]
@@ -348,9 +353,10 @@ class ZmpMracCascade:
         """3. Outer loop (Eq. 7-9; in contact Alg. 1 line 3's truncation) on its kernel; its
         `out` is the inner loop's `ref` -> (u1_out, η_ref)."""
         outer = self.outer
-        outer.inp[:] = (*pos, *vel, *ref.p.tolist(), *ref.v.tolist(), *ref.a.tolist(), ref.yaw,
-                        *eta, m, knn, contact, 0.0 if e_pz is None else e_pz, e_pz is not None,
-                        hold_vz, contact and self.features.td_lock, pd_scale)
+        OUTER_IN.pack_into(outer.inp, 0, *pos, *vel, *ref.p.tolist(), *ref.v.tolist(),
+                           *ref.a.tolist(), ref.yaw, *eta, m, knn, contact,
+                           0.0 if e_pz is None else e_pz, e_pz is not None, hold_vz,
+                           contact and self.features.td_lock, pd_scale)
         outer.cycle()
         o = outer.out.tolist()
         return o[_O_U1], o[_O_ETAR:_O_ETAR + 3]
@@ -358,7 +364,7 @@ class ZmpMracCascade:
     def _inner(self, eta, omega, m: float, inertia, pd_scale: float, contact: bool):
         """4. Inner loop (Eq. 10-19) -> (u_nn3, τ_mrac)."""
         mrac = self.mrac
-        mrac.x[:] = (*eta, *omega, m, *inertia, pd_scale, contact)
+        MRAC_X.pack_into(mrac.x, 0, *eta, *omega, m, *inertia, pd_scale, contact)
         return mrac.cycle(self.outer.out)
 
     def _wrench(self, u1_out: float, u_nn3: float, tz: float, m: float, contact: bool,
@@ -427,28 +433,36 @@ class ZmpMracCascade:
     def _telemetry(self, contact, n_legs, tzx, tzy, e_pz, u1_out, u1, tx, ty, tz, eta_ref, F,
                    used_qp, saturated, m, inertia, u_nn3) -> dict:
         """The flat telemetry of `TELEMETRY_KEYS`."""
-        z, mrac = self.zmp, self.mrac
+        mrac = self.mrac
         f1, f2, f3, f4 = F
+        if contact:
+            z = self.zmp
+            zt = (float(z.mode), float(z.latch.snap), float(z.latch.c_solid), z.x_raw, z.y_raw,
+                  z.f_z, z.x_zmp, z.y_zmp, z.vx_zmp, z.vy_zmp, z.d_x, z.d_y, z.d_norm, z.s_raw,
+                  z.g_zmp, z.a_vac)
+        else:                   # the anchoring is at rest outside the contact phase (`_latch`)
+            zt = _ZMP_AT_REST
+        c1, w_norm, v_norm = mrac.norms
+        r_bar, nn_out = mrac.r_bar, mrac.nn_out
         return {
-            "contact": float(contact), "n_legs": float(n_legs), "latch_mode": float(z.mode),
-            "l_snap": float(z.latch.snap), "c_solid": float(z.latch.c_solid),
-            "zmp_raw_x": z.x_raw, "zmp_raw_y": z.y_raw, "zmp_fz": z.f_z,
-            "zmp_x": z.x_zmp, "zmp_y": z.y_zmp, "zmp_vx": z.vx_zmp, "zmp_vy": z.vy_zmp,
-            "pen_x": z.d_x, "pen_y": z.d_y, "d_norm": z.d_norm, "s_raw": z.s_raw,
-            "g_zmp": z.g_zmp, "tau_zmp_x": tzx, "tau_zmp_y": tzy,
-            "a_vac": z.a_vac if contact else 0.0, "e_pz": 0.0 if e_pz is None else e_pz,
-            "knn_eff": mrac.k_nn_eff, "c1_hat": mrac.c1, "w_norm": mrac.w_norm,
-            "v_norm": mrac.v_norm, "r_norm": mrac.r_norm,
+            "contact": float(contact), "n_legs": float(n_legs), "latch_mode": zt[0],
+            "l_snap": zt[1], "c_solid": zt[2], "zmp_raw_x": zt[3], "zmp_raw_y": zt[4],
+            "zmp_fz": zt[5], "zmp_x": zt[6], "zmp_y": zt[7], "zmp_vx": zt[8], "zmp_vy": zt[9],
+            "pen_x": zt[10], "pen_y": zt[11], "d_norm": zt[12], "s_raw": zt[13],
+            "g_zmp": zt[14], "tau_zmp_x": tzx, "tau_zmp_y": tzy,
+            "a_vac": zt[15], "e_pz": 0.0 if e_pz is None else e_pz,
+            "knn_eff": mrac.k_nn_eff, "c1_hat": c1, "w_norm": w_norm,
+            "v_norm": v_norm, "r_norm": mrac.r_norm,
             "u1_out": u1_out, "u1": u1, "tau_x": tx, "tau_y": ty, "tau_z": tz,
             "phi_ref": eta_ref[0], "theta_ref": eta_ref[1], "psi_ref": eta_ref[2],
             "thrust_1": f1, "thrust_2": f2, "thrust_3": f3, "thrust_4": f4,
             "used_qp": float(used_qp), "saturated": float(saturated),
             "mass_hat": m, "m_hat": m,
             "ixx_hat": inertia[0], "iyy_hat": inertia[1], "izz_hat": inertia[2],
-            "u_nn3": u_nn3, "r_z": mrac.r_bar[0], "r_phi": mrac.r_bar[1],
-            "r_theta": mrac.r_bar[2], "r_psi": mrac.r_bar[3],
-            "nn_z": mrac.nn_out[0], "nn_phi": mrac.nn_out[1], "nn_theta": mrac.nn_out[2],
-            "nn_psi": mrac.nn_out[3],
+            "u_nn3": u_nn3, "r_z": r_bar[0], "r_phi": r_bar[1],
+            "r_theta": r_bar[2], "r_psi": r_bar[3],
+            "nn_z": nn_out[0], "nn_phi": nn_out[1], "nn_theta": nn_out[2],
+            "nn_psi": nn_out[3],
         }
 
 

@@ -52,6 +52,7 @@ Readings of Algorithm 1 that the text leaves open (each is a parameter or a flag
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 
@@ -413,6 +414,7 @@ class ZmpAnchoringReference:
 # force, K_pφ, K_pθ, a_max^-, ĝ, K_pz, K_nn_eff
 (_I_SW, _I_F, _I_G, _I_V, _I_W, _I_M, _I_I, _I_FT, _I_TX, _I_TY, _I_KPP, _I_KPT, _I_ADN, _I_GEST,
  _I_KPZ, _I_KNN, N_IN) = (0, 4, 7, 10, 13, 16, 17, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29)
+IN = struct.Struct(f"<{N_IN}d")         # packs `inp`
 # `prm`
 (_P_EPS, _P_BETA, _P_ALPHA, _P_GBASE, _P_GBOOST, _P_KINV, _P_KDD, _P_KKIN, _P_CBASE, _P_CMAX,
  _P_CSNAP, _P_KGRAV, _P_FZMIN, _P_CLAMP, _P_HCOM, _P_L, _P_DT, _P_TDR, _P_TDH, _P_HINGE, _P_LATCH,
@@ -638,6 +640,7 @@ class ZmpAnchoring(ZmpAnchoringReference):
              kp_phi: float, kp_theta: float, a_max_dn: float, g_est: float, kp_z: float,
              k_nn_eff: float):
         """`ZmpAnchoringReference.step` through the kernel (same arguments and results)."""
-        self.inp[:] = (*switches, *specific_force, *gyro, *v, *omega, mass, *inertia, thrust_total,
-                       tau_thrust_x, tau_thrust_y, kp_phi, kp_theta, a_max_dn, g_est, kp_z, k_nn_eff)
+        IN.pack_into(self.inp, 0, *switches, *specific_force, *gyro, *v, *omega, mass, *inertia,
+                     thrust_total, tau_thrust_x, tau_thrust_y, kp_phi, kp_theta, a_max_dn, g_est,
+                     kp_z, k_nn_eff)
         return self.cycle()
