@@ -17,13 +17,10 @@ import time
 import numpy as np
 
 from landing_contract import hil, hil_codec
-from landing_contract.liveness import PeerClock
+from landing_contract.liveness import PEER_TIMEOUT_S, STARTUP_GRACE_S, PeerClock
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.mavudp import MavUdp, local
 from landing_contract.ports import Ports
-
-PEER_TIMEOUT_S = 1.5
-STARTUP_GRACE_S = 20.0
 
 
 class VehicleLost(RuntimeError):

@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 from landing_contract import bus, hil, hil_codec
-from landing_contract.liveness import PeerClock
+from landing_contract.liveness import PEER_TIMEOUT_S, STARTUP_GRACE_S, PeerClock
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.mavudp import MavUdp
 from landing_contract.outcome import Judge, Rules
@@ -31,8 +31,6 @@ from landing_contract.signals import stop_on_interrupt_or_terminate
 from .link import DelayLine, SensorPath
 from .plant import VehicleModel
 
-PEER_TIMEOUT_S = 1.5          # a silent autopilot is declared dead after this much wall time
-STARTUP_GRACE_S = 20.0        # the autopilot may take this long to appear at all
 RESEND_S = 0.2                # lockstep: re-send the sensor sample if no answer by then
 DT = 1e-3
 
