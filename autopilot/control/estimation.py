@@ -57,10 +57,12 @@ from collections import deque
 import numpy as np
 
 from landing_contract.airframe import Airframe
+from landing_contract.linalg import quat_to_matrix
 
 from .jit import VEC, helper, kernel, types
 
-__all__ = ["ParameterEstimator", "ParameterEstimatorReference", "StateFilter", "learning_fade"]
+__all__ = ["ParameterEstimator", "ParameterEstimatorReference", "StateFilter", "complementary_step",
+           "learning_fade"]
 
 
 def learning_fade(t_since_takeoff: float, window: float, tau: float) -> float:
@@ -646,14 +648,44 @@ def _quat_r9(w: float, x: float, y: float, z: float):
             2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
 
 
+def _qmul(a, b) -> tuple:
+    """Hamilton product a ⊗ b of quaternions (w, x, y, z)."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return (w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2)
+
+
+def complementary_step(p_hat, v_hat, q_hat, p_meas, v_meas, q_meas, gyro, f_imu, dt: float,
+                       K, k_att: float, g: float):
+    """One cycle of `StateFilter` (its docstring), the readable version of the kernel
+    `_complementary_step` -> (p̂, v̂, q̂, R̂) [R̂ as an array].
+
+    q̂ <- q̂ ⊗ (1, ½ ω dt), pulled by k_att along e = vec(q̂* ⊗ q_meas) (the shorter way round),
+    normalised; then per world axis the steady-state Kalman predictor-corrector on (p, v)
+    driven by a = R̂ f_imu - g e3, with gain K = (K00, K01, K10, K11)."""
+    h = 0.5 * dt
+    q = _qmul(q_hat, (1.0, gyro[0] * h, gyro[1] * h, gyro[2] * h))
+    e = _qmul((q[0], -q[1], -q[2], -q[3]), q_meas)
+    k = k_att if e[0] >= 0.0 else -k_att
+    q = _qmul(q, (1.0, k * e[1], k * e[2], k * e[3]))
+    q = np.array(q) / math.sqrt(sum(c * c for c in q))
+    R = quat_to_matrix(q)
+    a = R @ np.asarray(f_imu, float) - np.array([0.0, 0.0, g])
+    p_pred = np.asarray(p_hat, float) + dt * np.asarray(v_hat, float) + 0.5 * dt * dt * a
+    v_pred = np.asarray(v_hat, float) + dt * a
+    ip, iv = np.asarray(p_meas, float) - p_pred, np.asarray(v_meas, float) - v_pred
+    return p_pred + K[0] * ip + K[1] * iv, v_pred + K[2] * ip + K[3] * iv, q, R
+
+
 _MEAS = struct.Struct("<17d")        # `_complementary_step`'s meas: p, v, q, gyro, f_imu, dt
 
 
 @kernel(types.void(VEC, VEC, VEC))
 def _complementary_step(meas, st, prm):
-    """One cycle of `StateFilter` (see its docstring): meas = (p, v, q of the estimator, gyro,
-    specific force, dt); st = (p̂, v̂, q̂) in and out, followed by the new q̂'s R row by row;
-    prm = (K00, K01, K10, K11, k_att, g)."""
+    """One cycle of `StateFilter` (`complementary_step` is the readable version): meas = (p, v,
+    q of the estimator, gyro, specific force, dt); st = (p̂, v̂, q̂) in and out, followed by the
+    new q̂'s R row by row; prm = (K00, K01, K10, K11, k_att, g)."""
     pm0, pm1, pm2, vm0, vm1, vm2 = meas[0], meas[1], meas[2], meas[3], meas[4], meas[5]
     mw, mx, my, mz, gx, gy, gz = meas[6], meas[7], meas[8], meas[9], meas[10], meas[11], meas[12]
     fx, fy, fz, dt = meas[13], meas[14], meas[15], meas[16]

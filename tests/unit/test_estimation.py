@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from autopilot.control.estimation import (ParameterEstimator, ParameterEstimatorReference,
-                                          StateFilter, _quat_R, learning_fade)
+                                          StateFilter, _quat_R, complementary_step, learning_fade)
 from landing_contract.airframe import NOMINAL as AF
 
 DT = 1e-3
@@ -234,3 +234,29 @@ def test_kernel_computes_the_reference_estimator(seed, delay, jitter, window, p_
         assert ker.inertia_diag == ref.inertia_diag, k
         np.testing.assert_array_equal(ker.inertia, ref.inertia)
     assert ker._b == ref._b
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 200))
+def test_state_filter_kernel_computes_the_readable_step(seed, n):
+    """`StateFilter` (the kernel `_complementary_step`) against `complementary_step` over random
+    estimator/IMU streams (attitudes all round, the estimate on either hemisphere of q): equal
+    to 1e-12 (the readable version sums the quaternion products in another order)."""
+    rng = np.random.default_rng(seed)
+    sf = StateFilter(dt=DT)
+    p = v = q = None
+    for _ in range(n):
+        qm = rng.normal(size=4)
+        qm /= np.linalg.norm(qm)
+        pm, vm, wm = rng.normal(0, 2, 3), rng.normal(0, 2, 3), rng.normal(0, 1, 3)
+        f, g = rng.normal(0, 3, 3) + (0, 0, 9.81), rng.normal(0, 1, 3)
+        P, V, R, _ = sf.update_lists(pm.tolist(), vm.tolist(), qm.tolist(), wm.tolist(),
+                                     f.tolist(), g.tolist(), DT)
+        if p is None:                               # the filter starts on the first estimate
+            p, v, q = pm, vm, qm
+        K = sf._K
+        p, v, q, R_ref = complementary_step(p, v, q, pm, vm, qm, g, f, DT, K, sf._k_att, sf.g)
+        np.testing.assert_allclose(P, p, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(V, v, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(R, R_ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(sf.q, q, rtol=1e-12, atol=1e-12)
