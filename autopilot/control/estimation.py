@@ -588,7 +588,7 @@ class StateFilter:
     def reset(self) -> None:
         self._live = False
         self._meas = np.zeros(_MEAS.size // 8)
-        self._st = np.zeros(19)                 # p̂, v̂, q̂ of `_complementary_step`, then R̂
+        self._st = self.est = np.zeros(N_EST)                 # p̂, v̂, q̂ of `_complementary_step`, then R̂
         self._out = ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0],
                      [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0])
 
@@ -619,6 +619,9 @@ class StateFilter:
         if self.params["SF_ON"] < 0.5:
             R = _quat_R(*q_meas)
             self._out = (p_meas[:], v_meas[:], q_meas[:], R, omega_meas[:])
+            (r00, _, _), (r10, _, _), (r20, r21, r22) = R
+            self.est[:] = (*p_meas, *v_meas, *q_meas, *R[0], *R[1], *R[2],
+                           *_euler_zyx(r00, r10, r20, r21, r22), *omega_meas)
             return p_meas[:], v_meas[:], R, omega_meas[:]
         if abs(dt - self.dt) > 0.05 * self.dt:
             self.dt = float(dt)
@@ -679,13 +682,25 @@ def complementary_step(p_hat, v_hat, q_hat, p_meas, v_meas, q_meas, gyro, f_imu,
 
 
 _MEAS = struct.Struct("<17d")        # `_complementary_step`'s meas: p, v, q, gyro, f_imu, dt
+#: the filtered state `StateFilter.est` (its kernel's st): p̂, v̂ (world), q̂, R̂ row by row, η̂ =
+#: Z-Y-X Euler angles of R̂ (`outer.euler_zyx`), ω (the gyro); the outer loop's and the MRAC's
+#: kernels read it (`outer._E_*`, `mrac._E_*`, checked in tests/unit/test_mrac.py)
+(E_P, E_V, E_Q, E_R, E_ETA, E_OMEGA, N_EST) = (0, 3, 6, 10, 19, 22, 25)
+
+
+@helper
+def _euler_zyx(r00: float, r10: float, r20: float, r21: float, r22: float):
+    """`outer.euler_zyx` from the entries of R it reads."""
+    s = -r20
+    s = 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)
+    return math.atan2(r21, r22), math.asin(s), math.atan2(r10, r00)
 
 
 @kernel(types.void(VEC, VEC, VEC))
 def _complementary_step(meas, st, prm):
     """One cycle of `StateFilter` (`complementary_step` is the readable version): meas = (p, v,
     q of the estimator, gyro, specific force, dt); st = (p̂, v̂, q̂) in and out, followed by the
-    new q̂'s R row by row; prm = (K00, K01, K10, K11, k_att, g)."""
+    new q̂'s R, η̂ and ω (`E_*`); prm = (K00, K01, K10, K11, k_att, g)."""
     pm0, pm1, pm2, vm0, vm1, vm2 = meas[0], meas[1], meas[2], meas[3], meas[4], meas[5]
     mw, mx, my, mz, gx, gy, gz = meas[6], meas[7], meas[8], meas[9], meas[10], meas[11], meas[12]
     fx, fy, fz, dt = meas[13], meas[14], meas[15], meas[16]
@@ -726,7 +741,9 @@ def _complementary_step(meas, st, prm):
         st[i] = p_ + k00 * ip + k01 * iv
         st[3 + i] = v_ + k10 * ip + k11 * iv
     for i in range(9):
-        st[10 + i] = R[i]
+        st[E_R + i] = R[i]
+    st[E_ETA], st[E_ETA + 1], st[E_ETA + 2] = _euler_zyx(r00, r10, r20, r21, r22)
+    st[E_OMEGA], st[E_OMEGA + 1], st[E_OMEGA + 2] = gx, gy, gz
 
 
 def _quat_R(w: float, x: float, y: float, z: float) -> list:

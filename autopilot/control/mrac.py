@@ -167,6 +167,7 @@ class Mrac:
         self._out = np.zeros(_N_OUT_K)
         self.ref = np.zeros(N_REF)                      # `cycle`'s inputs (see the slots)
         self.x = np.zeros(N_X)
+        self._est = np.zeros(N_EST)                     # `update`'s η, ω
         self.configure(params)
         self.reset()
 
@@ -247,16 +248,18 @@ class Mrac:
         Returns (u_nn3, τ_x, τ_y, τ_z): the z pseudo-acceleration of Eq. 15 [m/s²] and τ_mrac
         of Eq. 14 [N m]. Then integrates Eq. 17-19 one step (`_mrac_cycle`).
         """
-        ref = self.ref
+        ref, est = self.ref, self._est
         _REF.pack_into(ref, 0, *e_p, *e_v, *p_ref, *v_ref, *a_ref, *eta_ref, *eta_ref_d, *eta_ref_dd)
-        X.pack_into(self.x, 0, *eta, *omega, mass, *inertia, pd_scale, bool(boost))
-        res = self.cycle(ref)
+        est[_E_ETA:_E_ETA + 3], est[_E_OMEGA:_E_OMEGA + 3] = eta, omega
+        X.pack_into(self.x, 0, mass, *inertia, pd_scale, bool(boost))
+        res = self.cycle(ref, est)
         return res
 
-    def cycle(self, ref: np.ndarray) -> tuple[float, float, float, float]:
+    def cycle(self, ref: np.ndarray, est: np.ndarray) -> tuple[float, float, float, float]:
         """`update` on arrays: `ref` the references and errors (slots `R_*`, the outer loop's
-        `out`), `self.x` the state (slots `X_*`) written by the caller."""
-        res = _mrac_cycle(ref, self.x, self._prm, self._st, self._XX, self._PH, self.V, self._Wa,
+        `out`), `est` the state estimate (`_E_*`, the state filter's), `self.x` (slots `X_*`)
+        written by the caller."""
+        res = _mrac_cycle(ref, est, self.x, self._prm, self._st, self._XX, self._PH, self.V, self._Wa,
                           self._out)
         (self.r_norm, rz, r3, r4, r5, y0, y1, y2, y3, self.k_nn_eff,
          u2, u3, u4, u5, c1, w, v) = self._out.tolist()
@@ -296,8 +299,10 @@ _N_OUT_K = 17                                           # `_out`: see `Mrac.cycl
 # `ref` of `_mrac_cycle`: e_p, e_v, p_ref, v_ref, a_ref, η_ref, η̇_ref, η̈_ref (3 each), the
 # first slots of the outer loop's `out` (`outer._O_*`, checked in tests/unit/test_mrac.py)
 (R_EP, R_EV, R_PREF, R_VREF, R_AREF, R_ETAR, R_ETAD, R_ETADD, N_REF) = range(0, 27, 3)
-# `x`: η (3), ω (3), m̂, Îxx, Îyy, Îzz, α_pd, boost (the contact latch)
-(X_ETA, X_OMEGA, X_MASS, X_INERTIA, X_SCALE, X_BOOST, N_X) = (0, 3, 6, 7, 10, 11, 12)
+# `x`: m̂, Îxx, Îyy, Îzz, α_pd, boost (the contact latch)
+(X_MASS, X_INERTIA, X_SCALE, X_BOOST, N_X) = (0, 1, 4, 5, 6)
+# `est`, the state estimate (`estimation.StateFilter.est`): η, ω
+(_E_ETA, _E_OMEGA, N_EST) = (19, 22, 25)
 X, _REF = struct.Struct(f"<{N_X}d"), struct.Struct(f"<{N_REF}d")   # pack `x`, `ref`
 _TWO_PI = 2.0 * math.pi
 
@@ -418,16 +423,18 @@ def _wrap_pi(a: float) -> float:
     return (a + math.pi) % _TWO_PI - math.pi
 
 
-@kernel(types.UniTuple(F8, 4)(VEC, VEC, VEC, VEC, MAT, MAT, MAT, MAT, VEC))
-def _mrac_cycle(ref, x, prm, st, XX, PH, V, Wa, out):
-    """One cycle of Eq. 10-19 (see `Mrac.update`): the references and errors in `ref`, the state
-    estimate in `x` (slots `R_*`, `X_*`); the adaptive state in st, XX, PH, V, Wa."""
+@kernel(types.UniTuple(F8, 4)(VEC, VEC, VEC, VEC, VEC, MAT, MAT, MAT, MAT, VEC))
+def _mrac_cycle(ref, est, x, prm, st, XX, PH, V, Wa, out):
+    """One cycle of Eq. 10-19 (see `Mrac.update`): the references and errors in `ref`, η and ω
+    in `est`, m̂, Î, α_pd, boost in `x` (slots `R_*`, `_E_*`, `X_*`); the adaptive state in st,
+    XX, PH, V, Wa."""
     ep0, ep1, ep2, ev0, ev1, ev2 = ref[0], ref[1], ref[2], ref[3], ref[4], ref[5]
     pr0, pr1, pr2, vr0, vr1, vr2 = ref[6], ref[7], ref[8], ref[9], ref[10], ref[11]
     ar0, ar1, ar2, phi_r, theta_r, psi_r = ref[12], ref[13], ref[14], ref[15], ref[16], ref[17]
     pd_, td_, sd_, phi_dd, theta_dd, psi_dd = ref[18], ref[19], ref[20], ref[21], ref[22], ref[23]
-    phi, theta, psi, wx, wy, wz = x[0], x[1], x[2], x[3], x[4], x[5]
-    mass, ixx, iyy, izz, pd_scale, boost = x[6], x[7], x[8], x[9], x[10], x[11] >= 0.5
+    phi, theta, psi = est[_E_ETA], est[_E_ETA + 1], est[_E_ETA + 2]
+    wx, wy, wz = est[_E_OMEGA], est[_E_OMEGA + 1], est[_E_OMEGA + 2]
+    mass, ixx, iyy, izz, pd_scale, boost = x[0], x[1], x[2], x[3], x[4], x[5] >= 0.5
     e5 = _wrap_pi(psi_r - psi)
     sp, cp = math.sin(phi), math.cos(phi)
     s_t, ct = math.sin(theta), math.cos(theta)

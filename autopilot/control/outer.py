@@ -408,11 +408,12 @@ class OuterLoopReference:
 
 
 # -- the compiled cycle ----------------------------------------------------------------------
-# `inp` (written by the caller each cycle): p, v, p_ref, v_ref, a_ref (3 each), ψ_ref, η (3), m̂,
-# K_nn, contact, e_pz override and whether there is one, hold_vz, lock_td, α_pd
-(_I_P, _I_V, _I_PREF, _I_VREF, _I_AREF, _I_YAW, _I_ETA, _I_MASS, _I_KNN, _I_CONTACT, _I_EPZ,
- _I_HAS_EPZ, _I_HOLD, _I_LOCK, _I_SCALE, N_IN) = (0, 3, 6, 9, 12, 15, 16, 19, 20, 21, 22, 23, 24,
-                                                  25, 26, 27)
+# `inp` (written by the caller each cycle): p_ref, v_ref, a_ref (3 each), ψ_ref, m̂, K_nn,
+# contact, e_pz override and whether there is one, hold_vz, lock_td, α_pd
+(_I_PREF, _I_VREF, _I_AREF, _I_YAW, _I_MASS, _I_KNN, _I_CONTACT, _I_EPZ, _I_HAS_EPZ, _I_HOLD,
+ _I_LOCK, _I_SCALE, N_IN) = (0, 3, 6, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18)
+# `est`, the state estimate (`estimation.StateFilter.est`): p and v (world), η
+(_E_P, _E_V, _E_ETA, N_EST) = (0, 3, 19, 25)
 # `out`: e_p, e_v, p_ref, v_ref, a_ref, η_ref, η̇_ref, η̈_ref (3 each: the order of the MRAC's
 # inputs, `mrac.X_*`), u1_out, a_raw, a_filt, a_des
 IN = struct.Struct(f"<{N_IN}d")         # packs `inp` (faster than numpy's slice assignment)
@@ -454,10 +455,11 @@ def _wrap_pi(a: float) -> float:
     return (a + math.pi) % _TWO_PI - math.pi
 
 
-@kernel(types.void(VEC, VEC, VEC, VEC))
-def _outer_cycle(inp, prm, st, out):
+@kernel(types.void(VEC, VEC, VEC, VEC, VEC))
+def _outer_cycle(inp, est, prm, st, out):
     """One cycle of `OuterLoopReference.update` (Eq. 7-9, the shaper, the LPF, the TD) on
-    flat arrays: inputs `inp`, parameters `prm`, state `st`, results `out` (slots above)."""
+    flat arrays: inputs `inp` and `est`, parameters `prm`, state `st`, results `out` (slots
+    above)."""
     contact = inp[_I_CONTACT] >= 0.5
     shaped = False
     pre0 = pre1 = pre2 = 0.0
@@ -465,12 +467,12 @@ def _outer_cycle(inp, prm, st, out):
         for i in range(3):
             st[_S_RX1 + i] = inp[_I_PREF + i]           # shaper held on the mode
             st[_S_RX2 + i] = inp[_I_VREF + i]
-            out[_O_PREF + i] = inp[_I_P + i]
+            out[_O_PREF + i] = est[_E_P + i]
             out[_O_AREF + i] = 0.0
         st[_S_RSTART] = 1.0
         vz_ref = st[_S_VZAIR]                           # the landing's descent reference
         out[_O_VREF], out[_O_VREF + 1], out[_O_VREF + 2] = 0.0, 0.0, vz_ref
-        evz = 0.0 if inp[_I_HOLD] >= 0.5 else vz_ref - inp[_I_V + 2]
+        evz = 0.0 if inp[_I_HOLD] >= 0.5 else vz_ref - est[_E_V + 2]
         if evz > 0.0 and prm[_P_EVZ1] >= 0.5:
             evz = 0.0
         epz = inp[_I_EPZ] if inp[_I_HAS_EPZ] >= 0.5 else 0.0
@@ -514,12 +516,12 @@ def _outer_cycle(inp, prm, st, out):
                 out[_O_VREF + i] = inp[_I_VREF + i]
                 out[_O_AREF + i] = inp[_I_AREF + i]
         st[_S_VZAIR] = out[_O_VREF + 2]
-        ep0 = out[_O_PREF] - inp[_I_P]
-        ep1 = out[_O_PREF + 1] - inp[_I_P + 1]
-        epz = out[_O_PREF + 2] - inp[_I_P + 2]
-        ev0 = out[_O_VREF] - inp[_I_V]
-        ev1 = out[_O_VREF + 1] - inp[_I_V + 1]
-        evz = out[_O_VREF + 2] - inp[_I_V + 2]
+        ep0 = out[_O_PREF] - est[_E_P]
+        ep1 = out[_O_PREF + 1] - est[_E_P + 1]
+        epz = out[_O_PREF + 2] - est[_E_P + 2]
+        ev0 = out[_O_VREF] - est[_E_V]
+        ev1 = out[_O_VREF + 1] - est[_E_V + 1]
+        evz = out[_O_VREF + 2] - est[_E_V + 2]
         out[_O_EP], out[_O_EP + 1], out[_O_EP + 2] = ep0, ep1, epz
         out[_O_EV], out[_O_EV + 1], out[_O_EV + 2] = ev0, ev1, evz
         af0, af1, af2 = out[_O_AREF], out[_O_AREF + 1], out[_O_AREF + 2]
@@ -592,14 +594,14 @@ def _outer_cycle(inp, prm, st, out):
 
     if inp[_I_LOCK] >= 0.5 or st[_S_FRESH] >= 0.5:      # §2.3.1 lock / start on the estimate
         for i in range(3):
-            e = inp[_I_ETA + i]
+            e = est[_E_ETA + i]
             st[_S_TX1 + i] = e
             st[_S_TX2 + i] = 0.0
             st[_S_ETAR + i] = e
         if inp[_I_LOCK] >= 0.5:
             for i in range(3):
                 st[_S_X2P + i] = 0.0
-                out[_O_ETAR + i] = inp[_I_ETA + i]
+                out[_O_ETAR + i] = est[_E_ETA + i]
                 out[_O_ETAD + i] = 0.0
                 out[_O_ETADD + i] = 0.0
             return
@@ -625,6 +627,7 @@ class OuterLoop(OuterLoopReference):
 
     def __init__(self, af: Airframe, params: dict, dt: float = 1e-3):
         self.inp = np.zeros(N_IN)
+        self._est = np.zeros(N_EST)                     # `update`'s p, v, η
         self.out = np.zeros(N_OUT)
         self._prm = np.zeros(_N_PRM)
         self._st = np.zeros(_N_ST)
@@ -656,19 +659,21 @@ class OuterLoop(OuterLoopReference):
         self._st[_S_FRESH] = 1.0
         self.out[:] = 0.0
 
-    def cycle(self) -> None:
-        """One cycle from `inp` into `out` (the slots `_I_*`, `_O_*`)."""
-        _outer_cycle(self.inp, self._prm, self._st, self.out)
+    def cycle(self, est: np.ndarray) -> None:
+        """One cycle from `inp` and the state estimate `est` into `out` (slots `_I_*`, `_E_*`,
+        `_O_*`)."""
+        _outer_cycle(self.inp, est, self._prm, self._st, self.out)
 
     def update(self, p, v, p_ref, v_ref, a_ref, yaw_ref: float, eta, mass: float,
                k_nn_eff: float, contact: bool = False, e_pz_override: float | None = None,
                hold_vz: bool = False, lock_td: bool = False, pd_scale: float = 1.0):
         """`OuterLoopReference.update` through the kernel (same arguments, results, attributes)."""
-        inp = self.inp
-        IN.pack_into(inp, 0, *p, *v, *p_ref, *v_ref, *a_ref, yaw_ref, *eta, mass, k_nn_eff, contact,
+        inp, est = self.inp, self._est
+        est[_E_P:_E_P + 3], est[_E_V:_E_V + 3], est[_E_ETA:_E_ETA + 3] = p, v, eta
+        IN.pack_into(inp, 0, *p_ref, *v_ref, *a_ref, yaw_ref, mass, k_nn_eff, contact,
                      0.0 if e_pz_override is None else e_pz_override, e_pz_override is not None,
                      hold_vz, lock_td, pd_scale)
-        _outer_cycle(inp, self._prm, self._st, self.out)
+        _outer_cycle(inp, est, self._prm, self._st, self.out)
         o = self.out.tolist()
         self.e_p, self.e_v = o[_O_EP:_O_EP + 3], o[_O_EV:_O_EV + 3]
         self.p_ref, self.v_ref, self.a_ref = o[_O_PREF:_O_PREF + 3], o[_O_VREF:_O_VREF + 3], o[_O_AREF:_O_AREF + 3]

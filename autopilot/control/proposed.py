@@ -41,7 +41,7 @@ from .mrac import X as MRAC_X
 from .mrac import DYNAMIC_GAIN_KEYS, NN_KEYS, Mrac, MracConfig
 from .outer import DEFAULTS as OUTER_DEFAULTS
 from .outer import IN as OUTER_IN
-from .outer import _O_ETAR, _O_U1, OuterLoop, euler_zyx, thrust_limits
+from .outer import _O_ETAR, _O_U1, OuterLoop, thrust_limits
 from .zmp import DEFAULTS as ZMP_DEFAULTS
 from .zmp import LATCH_KEYS, ZmpAnchoring
 
@@ -282,15 +282,14 @@ class ZmpMracCascade:
         pos, vel, R_f, omega = self._filter(x, f_imu, g_imu)
         contact = self._latch(ref.landing, n_legs)
         m, inertia = self._estimate(x, f_imu, g_imu, R_f, vel, contact, n_legs)
-        eta = euler_zyx(R_f)
         knn = self.mrac.k_nn_eff
         if not contact and self._knn_nominal_airborne:      # Eq. 8's multiplier airborne
             knn = self._z_b
         pd_scale = self.alpha_pd if contact else 1.0        # Alg. 1 line 4 (Remark 1)
         tzx, tzy, e_pz, hold_vz, fixed = self._anchor(sw, f_imu, g_imu, vel, omega, m, inertia,
                                                       contact, pd_scale, knn)
-        u1_out, eta_ref = self._outer(pos, vel, ref, eta, m, knn, contact, e_pz, hold_vz, pd_scale)
-        u_nn3, tx, ty, tz = self._inner(eta, omega, m, inertia, pd_scale, contact)
+        u1_out, eta_ref = self._outer(ref, m, knn, contact, e_pz, hold_vz, pd_scale)
+        u_nn3, tx, ty, tz = self._inner(m, inertia, pd_scale, contact)
         u1, tz = self._wrench(u1_out, u_nn3, tz, m, contact, x.dt)
         tx += tzx
         ty += tzy
@@ -348,24 +347,24 @@ class ZmpMracCascade:
                              self._tau_prev[0], self._tau_prev[1], kp_in, kp_in, p["A_MAX_DN"],
                              p["G_EST"], p["KP_OUT_Z"] * pd_scale, knn)
 
-    def _outer(self, pos, vel, ref, eta, m: float, knn: float, contact: bool, e_pz, hold_vz: bool,
+    def _outer(self, ref, m: float, knn: float, contact: bool, e_pz, hold_vz: bool,
                pd_scale: float):
-        """3. Outer loop (Eq. 7-9; in contact Alg. 1 line 3's truncation) on its kernel; its
-        `out` is the inner loop's `ref` -> (u1_out, η_ref)."""
+        """3. Outer loop (Eq. 7-9; in contact Alg. 1 line 3's truncation) on its kernel, which
+        reads p̂, v̂, η̂ from the state filter's `est`; its `out` is the inner loop's `ref`
+        -> (u1_out, η_ref)."""
         outer = self.outer
-        OUTER_IN.pack_into(outer.inp, 0, *pos, *vel, *ref.p.tolist(), *ref.v.tolist(),
-                           *ref.a.tolist(), ref.yaw, *eta, m, knn, contact,
-                           0.0 if e_pz is None else e_pz, e_pz is not None, hold_vz,
-                           contact and self.features.td_lock, pd_scale)
-        outer.cycle()
+        OUTER_IN.pack_into(outer.inp, 0, *ref.p.tolist(), *ref.v.tolist(), *ref.a.tolist(),
+                           ref.yaw, m, knn, contact, 0.0 if e_pz is None else e_pz,
+                           e_pz is not None, hold_vz, contact and self.features.td_lock, pd_scale)
+        outer.cycle(self.state_filter.est)
         o = outer.out.tolist()
         return o[_O_U1], o[_O_ETAR:_O_ETAR + 3]
 
-    def _inner(self, eta, omega, m: float, inertia, pd_scale: float, contact: bool):
-        """4. Inner loop (Eq. 10-19) -> (u_nn3, τ_mrac)."""
+    def _inner(self, m: float, inertia, pd_scale: float, contact: bool):
+        """4. Inner loop (Eq. 10-19; η̂, ω from the state filter's `est`) -> (u_nn3, τ_mrac)."""
         mrac = self.mrac
-        MRAC_X.pack_into(mrac.x, 0, *eta, *omega, m, *inertia, pd_scale, contact)
-        return mrac.cycle(self.outer.out)
+        MRAC_X.pack_into(mrac.x, 0, m, *inertia, pd_scale, contact)
+        return mrac.cycle(self.outer.out, self.state_filter.est)
 
     def _wrench(self, u1_out: float, u_nn3: float, tz: float, m: float, contact: bool,
                 dt: float) -> tuple[float, float]:

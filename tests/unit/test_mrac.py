@@ -250,3 +250,13 @@ def test_the_outer_loops_out_array_is_the_mracs_ref_layout():
             outer._O_ETAD, outer._O_ETADD] == [mrac.R_EP, mrac.R_EV, mrac.R_PREF, mrac.R_VREF,
                                                mrac.R_AREF, mrac.R_ETAR, mrac.R_ETAD, mrac.R_ETADD]
     assert outer._O_ETADD + 3 == mrac.N_REF
+
+
+def test_the_kernels_read_the_state_filters_estimate_layout():
+    """The outer loop's and the MRAC's kernels read `StateFilter.est`: their slots must agree."""
+    from autopilot.control import estimation, mrac, outer
+
+    assert (outer._E_P, outer._E_V, outer._E_ETA, outer.N_EST) == (
+        estimation.E_P, estimation.E_V, estimation.E_ETA, estimation.N_EST)
+    assert (mrac._E_ETA, mrac._E_OMEGA, mrac.N_EST) == (
+        estimation.E_ETA, estimation.E_OMEGA, estimation.N_EST)
