@@ -218,11 +218,9 @@ class Mrac:
         self._st[:] = 0.0                               # ĉ1 = 0, no f_{n-1} yet
         self._st[_V_NORM] = float(np.sqrt(np.vdot(self.V, self.V)))
         self.k_nn_eff = self.p["Z_B"]
-        self.r_norm = 0.0
-        self.r_bar = (0.0, 0.0, 0.0, 0.0)
-        self.u_base = (0.0,) * 6
-        self.nn_out = (0.0,) * 4                        # Ŵᵀ Φ on z, φ, θ, ψ (Eq. 13)
-        self.norms = (0.0, 0.0, float(self._st[_V_NORM]))
+        # the last cycle's read-outs (`_out`, see `cycle`): ‖r̄_c‖, r̄_c (z, φ, θ, ψ), Ŵᵀ Φ (z, φ,
+        # θ, ψ, Eq. 13), K_nn_eff, u_base's z, φ, θ, ψ rows, ĉ1, ‖Ŵ‖_F, ‖V̂‖_F
+        self.o = [0.0] * 9 + [self.k_nn_eff] + [0.0] * 6 + [float(self._st[_V_NORM])]
 
     @property
     def W(self) -> np.ndarray:
@@ -261,13 +259,15 @@ class Mrac:
         written by the caller."""
         res = _mrac_cycle(ref, est, self.x, self._prm, self._st, self._XX, self._PH, self.V, self._Wa,
                           self._out)
-        (self.r_norm, rz, r3, r4, r5, y0, y1, y2, y3, self.k_nn_eff,
-         u2, u3, u4, u5, c1, w, v) = self._out.tolist()
-        self.norms = (c1, w, v)                         # ĉ1, ‖Ŵ‖_F, ‖V̂‖_F after the step
-        self.r_bar = (rz, r3, r4, r5)
-        self.nn_out = (y0, y1, y2, y3)
-        self.u_base = (0.0, 0.0, u2, u3, u4, u5)
+        o = self.o = self._out.tolist()
+        self.k_nn_eff = o[9]
         return res
+
+    # the last cycle's read-outs
+    r_norm = property(lambda self: self.o[0], doc="‖r̄_c‖")
+    r_bar = property(lambda self: tuple(self.o[1:5]), doc="r̄_c on z, φ, θ, ψ")
+    nn_out = property(lambda self: tuple(self.o[5:9]), doc="Ŵᵀ Φ on z, φ, θ, ψ (Eq. 13)")
+    u_base = property(lambda self: (0.0, 0.0, *self.o[10:14]), doc="u_base (Eq. 13)")
 
     # the adaptive state the kernel carries from cycle to cycle (`_st`)
     @property

@@ -432,7 +432,6 @@ class ZmpMracCascade:
     def _telemetry(self, contact, n_legs, tzx, tzy, e_pz, u1_out, u1, tx, ty, tz, eta_ref, F,
                    used_qp, saturated, m, inertia, u_nn3) -> dict:
         """The flat telemetry of `TELEMETRY_KEYS`."""
-        mrac = self.mrac
         f1, f2, f3, f4 = F
         if contact:
             z = self.zmp
@@ -441,8 +440,7 @@ class ZmpMracCascade:
                   z.g_zmp, z.a_vac)
         else:                   # the anchoring is at rest outside the contact phase (`_latch`)
             zt = _ZMP_AT_REST
-        c1, w_norm, v_norm = mrac.norms
-        r_bar, nn_out = mrac.r_bar, mrac.nn_out
+        o = self.mrac.o                 # `Mrac.o`: the inner loop's read-outs
         return {
             "contact": float(contact), "n_legs": float(n_legs), "latch_mode": zt[0],
             "l_snap": zt[1], "c_solid": zt[2], "zmp_raw_x": zt[3], "zmp_raw_y": zt[4],
@@ -450,18 +448,15 @@ class ZmpMracCascade:
             "pen_x": zt[10], "pen_y": zt[11], "d_norm": zt[12], "s_raw": zt[13],
             "g_zmp": zt[14], "tau_zmp_x": tzx, "tau_zmp_y": tzy,
             "a_vac": zt[15], "e_pz": 0.0 if e_pz is None else e_pz,
-            "knn_eff": mrac.k_nn_eff, "c1_hat": c1, "w_norm": w_norm,
-            "v_norm": v_norm, "r_norm": mrac.r_norm,
+            "knn_eff": o[9], "c1_hat": o[14], "w_norm": o[15], "v_norm": o[16], "r_norm": o[0],
             "u1_out": u1_out, "u1": u1, "tau_x": tx, "tau_y": ty, "tau_z": tz,
             "phi_ref": eta_ref[0], "theta_ref": eta_ref[1], "psi_ref": eta_ref[2],
             "thrust_1": f1, "thrust_2": f2, "thrust_3": f3, "thrust_4": f4,
             "used_qp": float(used_qp), "saturated": float(saturated),
             "mass_hat": m, "m_hat": m,
             "ixx_hat": inertia[0], "iyy_hat": inertia[1], "izz_hat": inertia[2],
-            "u_nn3": u_nn3, "r_z": r_bar[0], "r_phi": r_bar[1],
-            "r_theta": r_bar[2], "r_psi": r_bar[3],
-            "nn_z": nn_out[0], "nn_phi": nn_out[1], "nn_theta": nn_out[2],
-            "nn_psi": nn_out[3],
+            "u_nn3": u_nn3, "r_z": o[1], "r_phi": o[2], "r_theta": o[3], "r_psi": o[4],
+            "nn_z": o[5], "nn_phi": o[6], "nn_theta": o[7], "nn_psi": o[8],
         }
 
 
