@@ -12,6 +12,10 @@ Three stages, cheapest first (§2.3.4):
    pattern s, set up once and only given new q and bounds per call; its active set is then
    polished exactly (OSQP's own polishing prints to stdout from C in osqp 1.x, so it is off).
 
+`Allocator._allocate` and its helpers are the readable stages; on the 1 kHz path
+(`allocate_lists`) stages 1-2 run in the kernel `_allocate_cycle`, the same operations, and
+where it would need stage 3 `_allocate` does the whole allocation.
+
 Snap phase (§2.3.4, Alg. 1 line 40): `fixed` holds a thrust for each grounded rotor held at reverse
 idle and NaN for the free ones; held rotors leave the solve (their wrench is moved to the right-hand
 side) and come back with exactly the value given.

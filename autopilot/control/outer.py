@@ -94,6 +94,9 @@ K_nn is the caller's: `proposed` passes Z_B airborne and Eq. 12's K_nn_eff in co
   step of e_v at the top of the take-off climb asked for -10 m/s², u1 fell to idle and the
   vehicle rolled over (first real flights). In contact the shaper is held on the mode's
   reference.
+
+`OuterLoopReference` is the readable cycle; `OuterLoop` computes the same in the kernel
+`_outer_cycle` (the 1 kHz path, on flat arrays).
 """
 from __future__ import annotations
 

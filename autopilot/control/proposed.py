@@ -19,6 +19,14 @@ In contact the previous cycle's K_nn_eff scales Eq. 8 (the outer loop runs befor
 airborne it is Z_B, KNN_OUT_FLIGHT), and the previous cycle's rotor thrusts are "the commanded
 thrust" of Eq. 5 and of the estimator.
 
+Each stage is a method of `ZmpMracCascade` (`_filter`, `_latch`, `_estimate`, `_anchor`,
+`_outer`, `_inner`, `_wrench`, `_allocate`, then `_telemetry`) and each stage's mathematics a
+compiled kernel on flat arrays with its readable twin (`StateFilter`/`complementary_step`,
+`ParameterEstimator`/`ParameterEstimatorReference`, `ZmpAnchoring`/`ZmpAnchoringReference`,
+`OuterLoop`/`OuterLoopReference`, `Mrac`, `Allocator.allocate_lists`/`_allocate`). The filter's
+state array (`StateFilter.est`) is read by the outer loop's and the MRAC's kernels, and the outer
+loop's `out` is the MRAC's `ref`, so the stages hand numbers on without Python in between.
+
 `Features` names the pieces; `defaults_for(features)` the MAVLink parameters they use. The
 variants are one `Features` each: `proposed` (everything), `no_nn` (`no_nn.py`), `no_rules`
 (`no_rules.py`).

@@ -2,7 +2,8 @@
 
 Pure functions for the mathematics (each cites its equation or Algorithm 1 line), one small
 stateful class per thing with memory: `PhaseLatch` (Subsystem 2, lines 24-29) and
-`ZmpAnchoring` (the FHAN-filtered ZMP estimate and Algorithm 1 per cycle).
+`ZmpAnchoringReference` (the FHAN-filtered ZMP estimate and Algorithm 1 per cycle), the readable
+version of what `ZmpAnchoring` computes in its kernel `_zmp_cycle` (the 1 kHz path).
 
 Frames and origin. Body frame FLU, origin at the nominal CoM. The paper's ZMP origin is "the
 geometric centre of the landing base" (§2.2.1), i.e. the leg plane, h_com = `Airframe.h_com`
