@@ -276,15 +276,26 @@ def encode_sensor_wire(mav, t: int, a, g, p, q, v_body, w, switches: int) -> byt
                      encode(SWITCHES, (t, switches), seq, sy, co)))
 
 
+# Armed, four commands (the step's answer): no trailing zeros to drop (mode is the last byte).
+_ACT_HEAD = struct.Struct("<BBBBBB3sQQ4f")
+_ACT_TAIL_ARMED = bytes(48) + bytes((_ARMED,))
+assert _ACT_HEAD.size - 9 + len(_ACT_TAIL_ARMED) == ACTUATORS.size and _ARMED != 0
+
+
 def encode_actuators(mav, t_us: int, commands, armed: bool, lockstep: bool) -> bytes:
     """`hil.actuator_message(t_us, commands, armed, lockstep).pack(mav)`, byte for byte
     (up to 16 commands)."""
+    flags = _LOCKSTEP if lockstep else 0
+    if armed and len(commands) == 4 and not mav.signing.sign_outgoing:
+        c0, c1, c2, c3 = commands
+        body = _ACT_HEAD.pack(ACTUATORS.size, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                              ACTUATORS._id3, t_us, flags, c0, c1, c2, c3) + _ACT_TAIL_ARMED
+        return b"\xfd" + body + _CRC.pack(_mcrf4xx(body + ACTUATORS._extra))
     c = [float(x) for x in commands]
     if len(c) != 4:
         c = (c + [0.0] * 16)[:16]
         tail = c[4:]
     else:
         tail = _ZEROS12
-    return encode(ACTUATORS, (t_us, _LOCKSTEP if lockstep else 0, *c[:4], *tail,
-                              _ARMED if armed else 0),
+    return encode(ACTUATORS, (t_us, flags, *c[:4], *tail, _ARMED if armed else 0),
                   mav.seq, mav.srcSystem, mav.srcComponent, mav.signing)
