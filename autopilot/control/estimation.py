@@ -478,14 +478,12 @@ class ParameterEstimator(ParameterEstimatorReference):
 
     def _sync(self) -> None:
         """The read-outs from the kernel's state."""
-        st = self._st
-        self._locked = st[_S_LOCKED] >= 0.5
-        self._lam = float(st[_S_LAM])
-        self._m, self._m_ema = float(st[_S_M]), float(st[_S_M_EMA])
-        if st[_S_NEW_I] >= 0.5:                         # (until the EKF ran: the nominal Î)
-            st[_S_NEW_I] = 0.0
-            ixx, iyy = 1.0 / float(st[_S_A]), 1.0 / float(st[_S_A + 1])
-            izz = self.af.izz * self._m_ema / self.m_base
+        locked, _, _, lam, m, m_ema, _, a0, a1, _, _, _, _, *_ = self._st[:_S_DLY_KEY_DT].tolist()
+        self._locked, self._lam, self._m, self._m_ema = locked >= 0.5, lam, m, m_ema
+        if self._st[_S_NEW_I] >= 0.5:                   # (until the EKF ran: the nominal Î)
+            self._st[_S_NEW_I] = 0.0
+            ixx, iyy = 1.0 / a0, 1.0 / a1
+            izz = self.af.izz * m_ema / self.m_base
             I = self._inertia
             I[0, 0], I[1, 1], I[2, 2] = ixx, iyy, izz
             self.inertia_diag = (ixx, iyy, izz)
