@@ -540,13 +540,30 @@ def _k_inverse(T, tx, ty, tz, s, prm, F):
         return
     l = prm[0]
     p, q, h = 0.5 * ty / l, 0.5 * tx / l, 0.5 * T
-    bps = np.array([p, -p, h - q, h + q])
-    bps.sort()
-    reps = np.array([bps[0] - 1.0, 0.5 * (bps[0] + bps[1]), 0.5 * (bps[1] + bps[2]),
-                     0.5 * (bps[2] + bps[3]), bps[3] + 1.0])
+    b0, b1, b2, b3 = p, -p, h - q, h + q                 # sorted(...): a sorting network
+    if b1 < b0:
+        b0, b1 = b1, b0
+    if b3 < b2:
+        b2, b3 = b3, b2
+    if b2 < b0:
+        b0, b2 = b2, b0
+    if b3 < b1:
+        b1, b3 = b3, b1
+    if b2 < b1:
+        b1, b2 = b2, b1
     Ft = np.empty(4)
     stt = np.empty(4)
-    for a in reps:
+    for k in range(5):
+        if k == 0:
+            a = b0 - 1.0
+        elif k == 1:
+            a = 0.5 * (b0 + b1)
+        elif k == 2:
+            a = 0.5 * (b1 + b2)
+        elif k == 3:
+            a = 0.5 * (b2 + b3)
+        else:
+            a = b3 + 1.0
         stt[0] = 1.0 if a - p >= 0.0 else -1.0
         stt[1] = 1.0 if h - a - q >= 0.0 else -1.0
         stt[2] = 1.0 if a + p >= 0.0 else -1.0

@@ -26,5 +26,6 @@ def kernel(signature):
 
 
 def helper(fn):
-    """A function called from kernels (inlined into them) and callable from Python."""
-    return numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
+    """A function called from kernels and callable from Python (LLVM inlines the small ones;
+    numba-level inlining, `inline="always"`, tripled the cold compile of the kernels)."""
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
