@@ -27,5 +27,5 @@ def kernel(signature):
 
 def helper(fn):
     """A function called from kernels and callable from Python (LLVM inlines the small ones;
-    numba-level inlining, `inline="always"`, tripled the cold compile of the kernels)."""
+    numba-level inlining, `inline="always"`, made their cold compile ~40 % longer)."""
     return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)

@@ -108,7 +108,7 @@ import numpy as np
 from landing_contract.airframe import GRAVITY, Airframe
 
 from .filters import TrackingDifferentiator, TustinLowPass2, fhan
-from .jit import F8, VEC, helper, kernel, types
+from .jit import VEC, helper, kernel, types
 
 __all__ = ["DEFAULTS", "euler_zyx", "wrap_pi", "thrust_cone", "thrust_limits",
            "attitude_from_thrust", "OuterLoopReference", "OuterLoop"]
