@@ -19,8 +19,8 @@ import time
 
 import numpy as np
 
-from landing_contract import bus, hil, realtime
-from landing_contract.liveness import PeerClock
+from landing_contract import bus, hil, hil_codec, realtime
+from landing_contract.liveness import PEER_TIMEOUT_S, STARTUP_GRACE_S, PeerClock
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.mavudp import MavUdp
 from landing_contract.outcome import Judge, Rules
@@ -31,8 +31,6 @@ from landing_contract.signals import stop_on_interrupt_or_terminate
 from .link import DelayLine, SensorPath
 from .plant import VehicleModel
 
-PEER_TIMEOUT_S = 1.5          # a silent autopilot is declared dead after this much wall time
-STARTUP_GRACE_S = 20.0        # the autopilot may take this long to appear at all
 RESEND_S = 0.2                # lockstep: re-send the sensor sample if no answer by then
 DT = 1e-3
 
@@ -172,7 +170,7 @@ class Vehicle:
     def _receive(self) -> list:
         """Drain the HIL socket: the actuator messages, oldest first."""
         out = []
-        for m, addr, _ in self.link.recv():
+        for m, addr, _ in hil_codec.receive(self.link):
             self.peer.heard()
             self.autopilot = addr
             if m.get_type() == "HIL_ACTUATOR_CONTROLS":
@@ -264,7 +262,7 @@ class Vehicle:
                 continue
             sample = self.model.sense()
             now_us = sample.t_us
-            frame = self.link.pack(hil.sensor_messages(sample))
+            frame = hil_codec.encode_sensor_step(self.link.mav, sample)
             for t_us, fr, repeated in self.sensors.deliver(now_us, frame, now_us * 1e-6):
                 self.link.send_raw(fr, self.autopilot)
                 if repeated:                    # answered or awaited already: nothing to track
