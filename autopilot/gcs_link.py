@@ -20,6 +20,7 @@ from typing import Callable
 
 import numpy as np
 
+from landing_contract.controllers import check_param
 from landing_contract.hil import COMP_AUTOPILOT, SYSTEM, flip, flip_q
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.mavudp import MavUdp, local
@@ -318,6 +319,8 @@ class ParamTable:
         return names.index(name) if name in names else None
 
     def set(self, name: str, value: float, armed: bool) -> tuple[bool, str]:
+        if not math.isfinite(value):
+            return False, f"{name} must be finite"
         if name == "CTRL_VARIANT":
             i = int(round(value))
             if armed:
@@ -332,6 +335,9 @@ class ParamTable:
             # and set again is the float32 image of the one in force; keep that one, so a flight
             # with a default set explicitly is bit-identical to one without
             return True, ""
+        why = check_param(ctl.name, name, value) if name in ctl.params else ""
+        if why:
+            return False, why
         try:
             ctl.set_param(name, value)
             return True, ""

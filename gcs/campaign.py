@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from landing_contract.ports import free_instance, release_instance
-from landing_contract.scenario import ScenarioError, load, merge
+from landing_contract.scenario import ScenarioError, load, merge, merge_tables
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS flights (
@@ -77,10 +77,11 @@ def expand(scenario: dict, where: str = "campaign") -> list[tuple[dict, dict]]:
     flights = []
     for combo in itertools.product(*axes.values()):
         point = dict(zip(axes, combo))
-        sc = base
-        for k, v in point.items():
-            sc = merge(sc, override(k, v), f"{where} ({k} = {v!r})")
-        flights.append((point, sc))
+        over: dict = {}
+        for k, v in point.items():          # one merge: the point is checked whole
+            over = merge_tables(over, override(k, v))
+        where_point = f"{where} ({', '.join(f'{k} = {v!r}' for k, v in point.items())})"
+        flights.append((point, merge(base, over, where_point)))
     return flights
 
 

@@ -28,7 +28,8 @@ from landing_contract.liveness import PeerClock
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.outcome import Outcome, penalty
 from landing_contract.ports import Ports, free_instance, release_instance
-from landing_contract.scenario import platform_rise
+from landing_contract.controllers import CTRL_VARIANT, variant_names
+from landing_contract.scenario import platform_rise, validate
 
 from .client import GroundStation, LinkError
 from .recorder import Recorder, unused_path
@@ -94,6 +95,7 @@ def mission_items(scenario: dict, world: dict, af: Airframe) -> list[tuple]:
 class Flight:
     def __init__(self, scenario: dict, connect: bool = False, instance: int | None = None,
                  log_dir: str | Path = "logs", log_name: str | None = None, verbose: bool = True):
+        validate(scenario)           # whole, before any process, socket or log file exists
         self.scenario, self.connect, self.verbose = scenario, connect, verbose
         self.instance = instance if instance is not None else (0 if connect else free_instance())
         self.ports = Ports(self.instance)
@@ -190,11 +192,7 @@ class Flight:
 
     def _configure_controller(self) -> None:
         c = self.scenario["controller"]
-        from autopilot.control import variant_names
-        variants = variant_names()
-        if c["variant"] not in variants:
-            raise FlightError(f"unknown controller {c['variant']!r}; choose one of {', '.join(variants)}")
-        self.gs.set_param("CTRL_VARIANT", variants.index(c["variant"]))
+        self.gs.set_param(CTRL_VARIANT, variant_names().index(c["variant"]))   # checked by validate
         for name, value in c["params"].items():
             got = self.gs.set_param(name, value)
             if not math.isclose(got, value, rel_tol=1e-6, abs_tol=1e-9):

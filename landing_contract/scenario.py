@@ -27,6 +27,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from . import controllers
+
 # section -> key -> (type or tuple of allowed values, default)
 SCHEMA: dict[str, dict[str, tuple[Any, Any]]] = {
     "world": {
@@ -144,6 +146,9 @@ def _merge_tables(base: dict, over: dict) -> dict:
     return out
 
 
+merge_tables = _merge_tables
+
+
 def merge(base: dict, overrides: dict, where: str = "scenario") -> dict:
     """Validated deep merge of `overrides` onto `base`. Tables (controller.params,
     plant.params.<effect>, ...) merge key by key, so that a campaign axis
@@ -173,7 +178,70 @@ def merge(base: dict, overrides: dict, where: str = "scenario") -> dict:
     return out
 
 
+# key -> (low, high, what): the range of each scalar key not checked further below; bounds
+# are inclusive, a None bound is open
+RANGES: dict[str, tuple[float | None, float | None, str]] = {
+    "world.platform_height": (0.0, 100.0, "m"),
+    "world.platform_x": (-1000.0, 1000.0, "m"),
+    "mission.altitude": (0.0, 1000.0, "m"),
+    "mission.gate_height": (0.0, 100.0, "m"),
+    "mission.hold_s": (0.0, 3600.0, "s"),
+    "episode.horizon_s": (0.001, 3600.0, "s"),
+    "episode.settle_speed": (0.0, 100.0, "m/s"),
+    "episode.settle_rate": (0.0, 100.0, "rad/s"),
+    "episode.settle_hold_s": (0.0, 3600.0, "s"),
+    "episode.max_flight_s": (0.001, 86400.0, "s"),
+    "episode.max_range_m": (0.001, 1.0e5, "m"),
+    "seed": (0, 2 ** 63 - 1, ""),
+}
+
+
+def _numbers(node: Any, key: str):
+    """(dotted key, value) of every number in a scenario tree, lists by index."""
+    if isinstance(node, bool):
+        return
+    if isinstance(node, (int, float)):
+        yield key, node
+    elif isinstance(node, dict):
+        for k, v in node.items():
+            yield from _numbers(v, f"{key}.{k}" if key else str(k))
+    elif isinstance(node, (list, tuple)):
+        for i, v in enumerate(node):
+            yield from _numbers(v, f"{key}[{i}]")
+
+
+def _get(s: dict, dotted: str) -> Any:
+    node: Any = s
+    for part in dotted.split("."):
+        node = node[part]
+    return node
+
+
+def validate_controller(s: dict, where: str = "scenario") -> None:
+    """The controller's name and every parameter against the declared table
+    (landing_contract/controllers.py)."""
+    c = s["controller"]
+    if c["variant"] not in controllers.VARIANTS:
+        raise ScenarioError(f"{where}: 'controller.variant' must be one of"
+                            f" {', '.join(controllers.variant_names())}, not {c['variant']!r}")
+    for name, value in c["params"].items():
+        why = controllers.check_param(c["variant"], name, value)
+        if why:
+            raise ScenarioError(f"{where}: 'controller.params.{name}': {why}")
+
+
 def validate(s: dict, where: str = "scenario") -> None:
+    """The whole scenario: every number finite, every key in its range, the controller and its
+    parameters as declared; one sentence naming `where` and the key otherwise."""
+    for key, value in _numbers({k: v for k, v in s.items() if k != "campaign"}, ""):
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ScenarioError(f"{where}: key '{key}' must be a finite number, not {value}")
+    for key, (lo, hi, unit) in RANGES.items():
+        v = _get(s, key)
+        if v is not None and not ((lo is None or v >= lo) and (hi is None or v <= hi)):
+            raise ScenarioError(f"{where}: key '{key}' must be in [{lo:g}, {hi:g}]"
+                                f"{' ' + unit if unit else ''}, not {v}")
+    validate_controller(s, where)
     w, m = s["world"], s["mission"]
     co = s["plant"]["com_offset"]
     if co and (len(co) != 3 or not all(isinstance(c, (int, float)) and abs(c) < 0.2 for c in co)):
