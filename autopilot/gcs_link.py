@@ -26,6 +26,7 @@ from landing_contract.mavlink import incline_landing as d
 from landing_contract.mavudp import MavUdp, local
 from landing_contract.ports import Ports
 
+from .gcs_validate import Edge, state_ok
 from .modes import Item, Modes, mode_from_custom
 
 HOME_LAT, HOME_LON, HOME_ALT = 47.397742, 8.545594, 488.0    # PX4 SITL's default home
@@ -60,6 +61,7 @@ class GcsLink:
         self._upload: dict | None = None
         self.state: dict = {}                 # latest p, v, q, w, t from the loop
         self.on_frame: Callable[[bytes], None] | None = None
+        self.edge = Edge(self)
 
     # -- sending ------------------------------------------------------------------------------
     def send(self, msgs: list) -> None:
@@ -85,6 +87,10 @@ class GcsLink:
         st, s = self.state, self.modes.s
         if not st and name not in ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE"):
             return None
+        if st and not state_ok(st):
+            st = {}                        # never reported: a non-finite estimate
+            if name not in ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE"):
+                return None
         ms = int(st.get("t", 0.0) * 1000) & 0xFFFFFFFF
         if name == "HEARTBEAT":
             return self.heartbeat()
@@ -148,8 +154,11 @@ class GcsLink:
             if self.on_frame is not None:
                 self.on_frame(raw)
             handler = getattr(self, "_on_" + m.get_type().lower(), None)
-            if handler is not None:
-                handler(m, addr)
+            if handler is not None and self.edge.admit(m, addr):      # autopilot/gcs_validate.py
+                try:
+                    handler(m, addr)
+                except (ValueError, OverflowError, TypeError, KeyError, IndexError) as e:
+                    self.edge.refuse(m, addr, f"{m.get_type()} failed: {e}")
 
     def _reply(self, msgs: list, addr) -> None:
         self.link.send(msgs, addr)

@@ -11,6 +11,7 @@ bytes pymavlink's pack would (tests/unit/test_hil_link.py checks both against py
 """
 from __future__ import annotations
 
+import math
 import struct
 import time
 
@@ -193,11 +194,40 @@ class ActuatorEncoder:
         return frame + _CRC_H.pack(crc)
 
 
+# |x| bounds of a sensor sample's fields the loop accepts (far beyond any flight: an impact's
+# accelerometer peak is ~100 g); a sample outside them, or not finite, is not flown
+SAMPLE_MAX = {"accel": 1.0e4, "gyro": 1.0e3, "p": 1.0e6, "v": 300.0, "w": 1.0e3}
+_FINITE = math.isfinite
+
+
+def sample_ok(s) -> bool:
+    """A decoded sample can be flown: every field finite and within SAMPLE_MAX, q a unit
+    quaternion to within 10 %."""
+    for name, lim in SAMPLE_MAX.items():
+        for x in getattr(s, name):
+            if not (_FINITE(x) and -lim <= x <= lim):
+                return False
+    n = float(s.q @ s.q)
+    return _FINITE(n) and 0.81 <= n <= 1.21
+
+
+def commands_ok(commands) -> bool:
+    """Rotor commands the vehicle can apply: four finite numbers in [-1, 1]."""
+    return len(commands) == 4 and all(_FINITE(c) and -1.0 <= c <= 1.0 for c in commands)
+
+
 class HilClient:
+    rejected = 0                   # samples not flown (not finite, out of range): answered held
+    held = 0                       # non-finite commands replaced by the last good ones
+    _last = ((0.0, 0.0, 0.0, 0.0), False, True)   # last good (commands, armed, lockstep)
+
     def __init__(self, ports: Ports):
         self.ports = ports
-        self.link = MavUdp.ephemeral(hil.SYSTEM, hil.COMP_AUTOPILOT)
         self.vehicle = local(ports.hil)
+        # pinned: only the vehicle's address and ids are read; all we send goes to it
+        self.link = MavUdp.bind(ports.autopilot_hil, hil.SYSTEM, hil.COMP_AUTOPILOT,
+                                what="HIL link, autopilot end", peer=self.vehicle,
+                                peer_ids=(hil.SYSTEM, hil.COMP_VEHICLE), max_frames=4)
         self.decoder = SampleDecoder()
         self.encoder = ActuatorEncoder(self.link.mav)
         self.started = time.monotonic()
@@ -207,35 +237,41 @@ class HilClient:
         self._last_hb = 0.0
 
     def poll(self) -> list:
-        """Complete sensor samples, and RESET where the simulation was reset, in arrival order."""
-        samples: list = []
+        """Complete sensor samples, and RESET where the simulation was reset, in arrival order.
+        A sample that cannot be flown is answered with the last commands and counted."""
+        got: list = []
         link, dec = self.link, self.decoder
-        while True:
-            try:
-                data, addr = link.sock.recvfrom(65535)
-            except (BlockingIOError, ConnectionRefusedError):
-                return samples
-            link.frames_in += 1
-            parser = link._rx.get(addr)
-            if parser is None:
-                parser = link._rx[addr] = d.MAVLink(None)
-                parser.robust_parsing = True
-            frames = dec.frames(data) if parser.buf_len() == 0 else None
+        for data, addr in link.datagrams():              # the edge: size and peer (mavudp)
+            fast = (link.parser(addr).buf_len() == 0 and len(data) > 6
+                    and data[5] == hil.SYSTEM and data[6] == hil.COMP_VEHICLE)
+            frames = dec.frames(data) if fast else None
             if frames is not None:
                 if frames:
                     self.peer.heard()
                     self.seen = True
-                dec.add_frames(frames, samples)
+                dec.add_frames(frames, got)
                 continue
-            for m in parser.parse_buffer(data) or []:     # as MavUdp.recv
-                if m.get_type() == "BAD_DATA":
-                    continue
+            for m in link.parse(data, addr):
                 self.peer.heard()
                 self.seen = True
-                dec.add_message(m, samples)
+                dec.add_message(m, got)
+        samples = []
+        for s in got:
+            if s is RESET or sample_ok(s):
+                samples.append(s)
+            else:
+                self.rejected += 1
+                c, armed, lockstep = self._last
+                self.link.send_raw(self.encoder.encode(s.t_us, c, armed, lockstep), self.vehicle)
+        return samples
 
     def send_actuators(self, t_us: int, commands, armed: bool, lockstep: bool) -> bytes:
         """Send the answer to the sample of t_us; returns the frame (to answer a re-send)."""
+        if commands_ok(commands):
+            self._last = (commands, armed, lockstep)
+        else:
+            self.held += 1
+            commands = self._last[0]
         frame = self.encoder.encode(t_us, commands, armed, lockstep)
         self.link.send_raw(frame, self.vehicle)
         return frame

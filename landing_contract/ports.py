@@ -4,6 +4,7 @@ by the instance number N, so stacks 0, 1, 2, ... run side by side (as PX4's mult
 | link | default | who binds |
 |---|---|---|
 | HIL link (vehicle <-> autopilot, MAVLink 2/UDP) | 4560 + N | vehicle |
+| HIL link, autopilot end (the vehicle's only peer) | 4660 + N | autopilot |
 | GCS link, autopilot end | 18570 + N | autopilot |
 | GCS link, ground-station end (QGC/MAVProxy listen here) | 14550 + N | ground station |
 | offboard API end (MAVSDK's default) | 14540 + N, N < 10; 14700 + N beyond | API client |
@@ -40,6 +41,10 @@ class Ports:
         return 4560 + self.instance
 
     @property
+    def autopilot_hil(self) -> int:
+        return 4660 + self.instance
+
+    @property
     def autopilot_gcs(self) -> int:
         return 18570 + self.instance
 
@@ -70,7 +75,7 @@ class Ports:
 
     def all(self) -> dict[str, int]:
         """Every port of the instance, by link."""
-        return {"hil": self.hil, "autopilot_gcs": self.autopilot_gcs, "gcs": self.gcs,
+        return {"hil": self.hil, "autopilot_hil": self.autopilot_hil, "autopilot_gcs": self.autopilot_gcs, "gcs": self.gcs,
                 "offboard": self.offboard, "bus_vehicle": self.bus_vehicle,
                 "bus_autopilot": self.bus_autopilot, "bus_recorder": self.bus_recorder}
 
@@ -130,7 +135,7 @@ def free_instance(start: int = 0) -> int:
         p = Ports(n)
         socks = []
         try:
-            for port in (p.hil, p.autopilot_gcs, p.gcs):
+            for port in (p.hil, p.autopilot_hil, p.autopilot_gcs, p.gcs):
                 socks.append(bind_udp(port))
             for port in (p.bus_vehicle, p.bus_autopilot, p.bus_recorder):
                 t = socket.socket(socket.AF_INET, socket.SOCK_STREAM)

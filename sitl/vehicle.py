@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import queue
 import sys
 import time
@@ -22,7 +23,7 @@ import numpy as np
 from landing_contract import bus, hil
 from landing_contract.liveness import PeerClock
 from landing_contract.mavlink import incline_landing as d
-from landing_contract.mavudp import MavUdp
+from landing_contract.mavudp import MavUdp, local
 from landing_contract.outcome import Judge, Rules
 from landing_contract.ports import PortBusy, Ports
 from landing_contract.scenario import ScenarioError, defaults, merge
@@ -47,7 +48,11 @@ class Vehicle:
     def __init__(self, ports: Ports, clock: str, scenario: dict, paused: bool):
         self.ports, self.clock = ports, clock
         self.lockstep = clock == "lockstep"
-        self.link = MavUdp.bind(ports.hil, hil.SYSTEM, hil.COMP_VEHICLE, what="HIL link")
+        # pinned: only the autopilot's address (4660 + N) and ids are read, and sent to
+        self.link = MavUdp.bind(ports.hil, hil.SYSTEM, hil.COMP_VEHICLE, what="HIL link",
+                                peer=local(ports.autopilot_hil),
+                                peer_ids=(hil.SYSTEM, hil.COMP_AUTOPILOT), max_frames=4)
+        self.rejected = 0                # actuator commands not applied (not finite, range, stamp)
         self.session = bus.open_session(ports, "vehicle")
         self.pub = bus.Publisher(self.session, ports.instance, "vehicle")
         self.requests: queue.Queue = queue.Queue()
@@ -79,7 +84,10 @@ class Vehicle:
             verb, payload, box = self.requests.get_nowait()
             try:
                 if verb == "reset":
-                    self.reset(merge(defaults(), json.loads(payload or b"{}"), "reset request"))
+                    sc = json.loads(payload or b"{}")
+                    if not isinstance(sc, dict):
+                        raise ScenarioError("reset request: the scenario must be a JSON object")
+                    self.reset(merge(defaults(), sc, "reset request"))
                     box.put((True, {"world": self.world.describe(), "t": self.t, "episode": self.episode}))
                 elif verb == "pause":
                     self.paused = True
@@ -89,7 +97,7 @@ class Vehicle:
                     box.put((True, {"t": self.t}))
                 else:
                     box.put((True, self.state()))
-            except (ScenarioError, ValueError, KeyError) as e:
+            except (ScenarioError, ValueError, KeyError, TypeError, AttributeError) as e:
                 box.put((False, {"error": str(e)}))
 
     def state(self) -> dict:
@@ -119,6 +127,8 @@ class Vehicle:
         self.t = 0.0
         self.command = np.zeros(4)
         self.armed = False
+        self._sent_us = -1                      # the newest sample stamp sent this episode
+        self.rejected = 0
         if self.autopilot is not None:          # tell the autopilot before anyone else can
             self.link.send([hil.reset_message(0)], self.autopilot)
         self.pub.put("vehicle/episode", 0.0, {"event": "start", "episode": self.episode, "info": {
@@ -176,9 +186,10 @@ class Vehicle:
         return out
 
     def link_counts(self) -> dict:
-        """What the wire did to this episode's datagrams."""
+        """What the wire did to this episode's datagrams, and what the edge refused."""
         return {"actuator_lost": self.delay.lost, "actuator_duplicated": self.delay.duplicated,
-                **self.sensors.counts()}
+                **self.sensors.counts(), "actuator_rejected": self.rejected,
+                **{f"dropped_{k}": n for k, n in self.link.dropped.items()}}
 
     def _await_answers(self, now_us: int) -> None:
         """Lockstep: before stepping past now, hold every answer that is due by now.
@@ -231,7 +242,14 @@ class Vehicle:
                                                         0, 0, d.MAV_STATE_ACTIVE, 3)], self.autopilot)
 
     def _queue(self, m) -> None:
-        u = np.array(m.controls[:4])
+        """Put an answer on the ESC's delay line; one that is not four finite commands in
+        [-1, 1] answering a sample sent is never applied (the ESC holds the last), counted."""
+        c = m.controls[:4]
+        if not (all(math.isfinite(x) and -1.0 <= x <= 1.0 for x in c)
+                and m.time_usec <= self._sent_us):
+            self.rejected += 1
+            return
+        u = np.array(c)
         armed = bool(m.mode & d.MAV_MODE_FLAG_SAFETY_ARMED)
         t_d = self._delivered_at.get(m.time_usec, m.time_usec)    # τ_d runs from the delivery
         self.delay.push(t_d * 1e-6, (u, armed), key=m.time_usec)   # draws: one per sample
@@ -257,6 +275,7 @@ class Vehicle:
             frame = self.link.pack(hil.sensor_messages(sample))
             for t_us, fr, repeated in self.sensors.deliver(now_us, frame, now_us * 1e-6):
                 self.link.send_raw(fr, self.autopilot)
+                self._sent_us = max(self._sent_us, t_us)
                 if repeated:                    # answered or awaited already: nothing to track
                     continue
                 if self.lockstep:
