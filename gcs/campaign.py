@@ -17,6 +17,7 @@ from __future__ import annotations
 import itertools
 import json
 import multiprocessing as mp
+import os
 import sqlite3
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -83,6 +84,13 @@ def expand(scenario: dict, where: str = "campaign") -> list[tuple[dict, dict]]:
         where_point = f"{where} ({', '.join(f'{k} = {v!r}' for k, v in point.items())})"
         flights.append((point, merge(base, over, where_point)))
     return flights
+
+
+def _die_with(owner: int) -> None:
+    """A campaign's worker or helper process: killed by the kernel when the campaign ends, so a
+    killed campaign leaves nothing flying (its stacks then end with the worker)."""
+    from sitl.stack import die_with_parent
+    die_with_parent(owner)
 
 
 #: a flight whose stack failed is flown once more before it counts as not flown: a lockstep
@@ -152,7 +160,9 @@ class Campaign:
         if not todo:
             return con
         ctx = mp.get_context("spawn")
-        manager = ctx.Manager()
+        from multiprocessing.managers import SyncManager
+        manager = SyncManager(ctx=ctx)
+        manager.start(_die_with, (os.getpid(),))      # helpers and workers end with the campaign
         instances = manager.Queue()
         claimed = []                       # free ones only: another campaign or stack may run
         for _ in range(self.workers):
@@ -160,7 +170,8 @@ class Campaign:
             instances.put(claimed[-1])
         try:
             t0 = time.monotonic()
-            with ProcessPoolExecutor(self.workers, mp_context=ctx) as pool:
+            with ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_die_with,
+                                     initargs=(os.getpid(),)) as pool:
                 futs = {pool.submit(_fly, p, s, str(self.log_dir), instances): (p, s) for p, s in todo}
                 for n, fut in enumerate(as_completed(futs), 1):
                     p, s = futs[fut]

@@ -156,9 +156,15 @@ class Flight:
         sc = self.scenario
         try:
             if not self.connect:
-                from sitl.stack import Stack
-                self.stack = Stack(self.instance, "lockstep", sc["controller"]["variant"], paused=True, quiet=True)
-                self.stack.start()
+                from sitl.stack import Stack, StackBusy
+                stack = Stack(self.instance, "lockstep", sc["controller"]["variant"], paused=True, quiet=True)
+                try:
+                    note = stack.start()
+                except StackBusy as e:
+                    raise FlightError(str(e)) from None
+                self.stack = stack
+                if note:
+                    self.say(f"gcs: {note}")
             self.rec = Recorder(self.ports, self.log_path)
             self.log_path = self.rec.path     # taken meanwhile by another flight: the next name
             self._wait_bus()

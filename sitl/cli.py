@@ -8,7 +8,7 @@ import time
 from landing_contract.ports import Ports
 from landing_contract.signals import stop_on_interrupt_or_terminate
 
-from .stack import Stack, stop_instance
+from .stack import Stack, StackBusy, stop_instance
 
 
 def _endpoints(p: Ports) -> str:
@@ -22,7 +22,13 @@ def _endpoints(p: Ports) -> str:
 def up(a) -> int:
     stop_on_interrupt_or_terminate()          # Ctrl-C and `kill` stop the stack cleanly
     stack = Stack(a.instance, a.clock, a.controller, scenario=a.scenario)
-    stack.start()
+    try:
+        note = stack.start()
+    except StackBusy as e:
+        print(f"sitl: {e}", file=sys.stderr)
+        return 2
+    if note:
+        print(f"sitl: {note}", file=sys.stderr)
     print(f"sitl: stack {a.instance} up ({a.clock}, controller {a.controller})")
     print(_endpoints(stack.ports))
     print("  stop with Ctrl-C or `sitl down" + (f" --instance {a.instance}`" if a.instance else "`"))

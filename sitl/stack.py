@@ -3,9 +3,15 @@
 Used by `sitl up` and by `gcs land` (which starts its own lockstep stack unless --connect).
 Each process is a child in its own process group; `stop` sends SIGINT, waits, then kills.
 A pid file per instance under the run directory lets `sitl down` stop a stack started elsewhere.
+
+The processes die with their owner, whatever killed it: each asks the kernel for SIGKILL when
+the process that started it ends (Linux's PR_SET_PDEATHSIG). Before a stack starts on an
+instance, a live stack there (pid file or not: an orphan from elsewhere) is reported in one
+sentence and a stale pid file is removed.
 """
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import signal
@@ -17,6 +23,73 @@ from pathlib import Path
 
 from landing_contract.host import stack_math_env
 from landing_contract.ports import RUN_DIR, Ports
+
+PR_SET_PDEATHSIG = 1
+MODULES = ("sitl.vehicle", "autopilot")      # `python -m` of a stack's processes
+
+
+class StackBusy(RuntimeError):
+    pass
+
+
+def die_with_parent(parent: int | None = None, sig: int = signal.SIGKILL) -> None:
+    """Ask the kernel to send `sig` to this process when its parent ends (Linux; elsewhere a
+    no-op); exits at once if the parent (pid `parent`) is gone already."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if parent is not None and os.getppid() != parent:
+        os._exit(1)
+
+
+def stack_processes(instance: int) -> dict[int, str]:
+    """pid -> module of every live stack process of `instance` on this machine (from /proc:
+    also the orphans of a stack whose owner was killed, with or without a pid file)."""
+    out = {}
+    for d in Path("/proc").glob("[0-9]*"):
+        try:
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        args = [a.decode(errors="replace") for a in argv]
+        if "-m" not in args or "--instance" not in args:
+            continue
+        mod, i = args[args.index("-m") + 1:][:1], args.index("--instance")
+        if mod and mod[0] in MODULES and args[i + 1:i + 2] == [str(instance)]:
+            out[int(d.name)] = mod[0]
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:                                   # a zombie is not running
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except (OSError, IndexError):
+        return True
+
+
+def check_instance(instance: int) -> str:
+    """Before a stack starts on `instance`: raises StackBusy if one is running there; returns a
+    note ('' if nothing to say) when a stale pid file was removed."""
+    f = RUN_DIR / f"stack-{instance}.json"
+    live = {pid: mod for pid, mod in stack_processes(instance).items() if _alive(pid)}
+    if live:
+        which = ", ".join(f"{mod} pid {pid}" for pid, mod in sorted(live.items()))
+        how = (f"`sitl down --instance {instance}`" if f.exists()
+               else f"`sitl down --instance {instance}` (no pid file: an orphan) or kill it")
+        raise StackBusy(f"instance {instance} has a stack running already ({which}); stop it with"
+                        f" {how}, or pick another --instance")
+    if f.exists():
+        f.unlink(missing_ok=True)
+        return f"removed the stale pid file of instance {instance} (its processes are gone)"
+    return ""
 
 
 @dataclass
@@ -34,7 +107,9 @@ class Stack:
     def ports(self) -> Ports:
         return Ports(self.instance)
 
-    def start(self) -> None:
+    def start(self) -> str:
+        """Start both processes; returns a note on a stale pid file removed ('' if none)."""
+        note = check_instance(self.instance)
         py = sys.executable
         vcmd = [py, "-m", "sitl.vehicle", "--instance", str(self.instance), "--clock", self.clock]
         if self.scenario:
@@ -45,13 +120,16 @@ class Stack:
                 "--controller", self.controller, "--params", json.dumps(self.params)]
         RUN_DIR.mkdir(parents=True, exist_ok=True)
         env = {**os.environ, **stack_math_env()}
+        owner = os.getpid()
         for name, cmd in (("vehicle", vcmd), ("autopilot", acmd)):
             err = open(self.errfile(name), "w")
             self.procs[name] = subprocess.Popen(
                 cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL if self.quiet else None,
-                stderr=err, text=True, start_new_session=True, env=env)
+                stderr=err, text=True, start_new_session=True, env=env,
+                preexec_fn=lambda: die_with_parent(owner))
             err.close()
         self.pidfile.write_text(json.dumps({k: p.pid for k, p in self.procs.items()}))
+        return note
 
     @property
     def pidfile(self) -> Path:
@@ -91,16 +169,27 @@ class Stack:
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
                 codes[name] = p.wait()
-        self.pidfile.unlink(missing_ok=True)
+        try:                                  # ours only: never another stack's pid file
+            if json.loads(self.pidfile.read_text()) == {k: p.pid for k, p in self.procs.items()}:
+                self.pidfile.unlink(missing_ok=True)
+        except (OSError, ValueError):
+            pass
         return codes
 
 
 def stop_instance(instance: int, timeout: float = 3.0) -> bool:
-    """Stop a stack started by another `sitl up` (from its pid file)."""
+    """Stop a stack started by another `sitl up` (from its pid file), or the orphans of one
+    whose owner was killed."""
     f = RUN_DIR / f"stack-{instance}.json"
-    if not f.exists():
-        return False
-    pids = json.loads(f.read_text())
+    if f.exists():
+        try:
+            pids = json.loads(f.read_text())
+        except ValueError:
+            pids = {}
+    else:
+        pids = {mod: pid for pid, mod in stack_processes(instance).items() if _alive(pid)}
+        if not pids:
+            return False
     f.unlink(missing_ok=True)            # first: tells a watching `sitl up` this is a stop
     for pid in pids.values():
         try:
