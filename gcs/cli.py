@@ -6,6 +6,8 @@ import json
 import sys
 from pathlib import Path
 
+from mcap.exceptions import McapError
+
 from landing_contract.ports import PortBusy
 from landing_contract.scenario import ScenarioError, defaults, load, merge
 
@@ -100,14 +102,27 @@ def score(a) -> int:
         except FileNotFoundError:
             print(f"gcs: no such log {p}", file=sys.stderr)
             return 2
-        except (KeyError, ValueError) as e:
+        except (KeyError, ValueError, McapError, EOFError) as e:
             print(f"gcs: {p} is not a flight log this tool can read ({e})", file=sys.stderr)
             return 2
     if a.json:
-        print(json.dumps([s.row() for s in scores], indent=1))
+        print(json.dumps([{**s.row(), "salvage": s.salvage} for s in scores], indent=1))
     else:
         print_table(scores)
+        for s in scores:
+            if s.salvage:
+                print(f"gcs: salvaged {s.salvage}; scored what it holds")
     return 0
+
+
+def salvage(a) -> int:
+    from .salvage import main_salvage
+    code = 0
+    for p in a.logs:
+        c, line = main_salvage(p)
+        print(line, file=sys.stderr if c else sys.stdout)
+        code = max(code, c)
+    return code
 
 
 def campaign(a) -> int:
@@ -167,6 +182,8 @@ def main(argv: list[str] | None = None) -> int:
     sc = sub.add_parser("score", help="replay logs and score them (Eq. 30)")
     sc.add_argument("logs", nargs="+")
     sc.add_argument("--json", action="store_true")
+    sv = sub.add_parser("salvage", help="recover the intact part of a log whose recorder was killed")
+    sv.add_argument("logs", nargs="+")
     cp = sub.add_parser("campaign", help="fly a scenario's [campaign] grid, resumable, into SQLite")
     cp.add_argument("scenario")
     cp.add_argument("--workers", type=int, help="parallel lockstep stacks (default: the file's, or 2)")
@@ -177,7 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     rp.add_argument("--svg", metavar="FILE", help="also draw its cumulative-penalty heatmaps "
                     "(incline x impact speed, a panel per controller) into FILE")
     a = ap.parse_args(argv)
-    return {"land": land, "score": score, "campaign": campaign, "report": show_report}[a.cmd](a)
+    return {"land": land, "score": score, "salvage": salvage, "campaign": campaign,
+            "report": show_report}[a.cmd](a)
 
 
 if __name__ == "__main__":

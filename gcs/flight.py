@@ -167,6 +167,7 @@ class Flight:
                     self.say(f"gcs: {note}")
             self.rec = Recorder(self.ports, self.log_path)
             self.log_path = self.rec.path     # taken meanwhile by another flight: the next name
+            self.rec.start_metadata(self._flight_meta({"outcome": {"done": False, "reason": "in flight"}}))
             self._wait_bus()
             if self.connect:
                 self._query("pause")
@@ -264,13 +265,16 @@ class Flight:
                          "rtf": result.rtf, "wall_s": result.wall_s})
 
     def _close_log(self, extra: dict) -> None:
-        sc = self.scenario
         if self.gs is not None:
             self.gs.close()
             self.gs = None
         if self.rec is not None:
-            self.rec.close({"scenario": sc, "seed": str(sc["seed"]), "instance": str(self.instance),
-                            "clock": "realtime" if self.connect else "lockstep", **extra})
+            self.rec.close(self._flight_meta(extra))
+
+    def _flight_meta(self, extra: dict) -> dict:
+        sc = self.scenario
+        return {"scenario": sc, "seed": str(sc["seed"]), "instance": str(self.instance),
+                "clock": "realtime" if self.connect else "lockstep", **extra}
 
     def _abort(self, e: BaseException) -> None:
         try:

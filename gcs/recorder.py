@@ -6,6 +6,10 @@ A channel per bus key (topic ``/sitl/<N>/<key>``, JSON with the JSON schema decl
 key, sequence gaps, whether every publisher's end-of-stream arrived). Message log times are
 simulation time, so Foxglove and replays see the flight's own clock. The file is always
 finished, also on errors and Ctrl-C, so a log that was being written is never lost.
+
+A recorder killed outright (SIGKILL, power) loses at most the last FLUSH_S: the open chunk is
+closed and written through to the file every FLUSH_S of wall time, and the flight's metadata
+is written when the flight starts as well as at its end (`gcs salvage` reads such a log).
 """
 from __future__ import annotations
 
@@ -21,6 +25,7 @@ from landing_contract.host import host_info
 from landing_contract.ports import Ports
 
 LIBRARY = "incline-sitl recorder"
+FLUSH_S = 0.5          # [s] wall time between chunks written through to the file
 
 
 def version() -> str:
@@ -72,6 +77,7 @@ class Recorder:
         self.host = host_info()          # here, not at close: a dead stack's stop stays quick
         self._event_cv = threading.Condition(self._lock)
         self.closed = False
+        self._pending = 0                # messages in the open chunk
         self._mav_channel = self.w.register_channel(
             topic=f"/sitl/{ports.instance}/mavlink/gcs", message_encoding="mavlink2", schema_id=0,
             metadata={"description": "raw MAVLink 2 frames received on the GCS link"})
@@ -80,6 +86,35 @@ class Recorder:
         self.session = session or bus.open_session(ports, "recorder")
         self._sub = bus.subscribe_all(self.session, ports.instance, self._on_sample)
         self._eos_q = self.session.declare_queryable(bus.eos_ack_key(ports.instance), self._on_eos_query)
+        self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
+        self._flusher.start()
+
+    def _flush_loop(self) -> None:
+        while True:
+            time.sleep(FLUSH_S)
+            with self._lock:
+                if self.closed:
+                    return
+                self._flush_chunk()
+
+    def _flush_chunk(self) -> None:
+        """Close the open chunk and write it through to the file (caller holds the lock)."""
+        if not self._pending:
+            return
+        finalize = getattr(self.w, "_Writer__finalize_chunk", None)   # mcap's own, private
+        if finalize is not None:
+            finalize()
+        self._f.flush()
+        self._pending = 0
+
+    def start_metadata(self, metadata: dict) -> None:
+        """The flight's metadata as it starts (the end's `close` writes it again, complete)."""
+        with self._lock:
+            meta = {"version": version(), "recorded_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                    **{k: v if isinstance(v, str) else json.dumps(v) for k, v in metadata.items()}}
+            self.w.add_metadata("flight", meta)
+            self.w.add_metadata("host", self.host)
+            self._f.flush()
 
     def _on_eos_query(self, q) -> None:
         """A closing publisher asks whether its end-of-stream is in (landing_contract.bus)."""
@@ -124,6 +159,7 @@ class Recorder:
             ns = int(round(t * 1e9))
             self.w.add_message(self._channel(suffix), log_time=ns, publish_time=ns, data=payload,
                                sequence=seq & 0xFFFFFFFF)
+            self._pending += 1
             if suffix.endswith("/eos"):
                 self.eos[suffix.split("/")[0]] = sample["last_seq"]
             if suffix == "vehicle/episode":
@@ -138,6 +174,7 @@ class Recorder:
             self._mav_seq += 1
             self.w.add_message(self._mav_channel, log_time=ns, publish_time=ns, data=raw,
                                sequence=self._mav_seq & 0xFFFFFFFF)
+            self._pending += 1
 
     def wait_event(self, event: str, timeout: float, episode: int | None = None) -> dict | None:
         end = time.monotonic() + timeout

@@ -18,6 +18,7 @@ arrival transient is inside it and only its end counts.
 """
 from __future__ import annotations
 
+import io
 import json
 import math
 from dataclasses import dataclass
@@ -43,6 +44,7 @@ class Score:
     hold: tuple[float, float] | None = None   # the hold's start and end [s] (with `hold_s`)
     hold_rms: float | None = None      # truth p - p_ref, RMS over its settled end [m]
     mass_error: float | None = None    # m̂ / m - 1 at the hold's end
+    salvage: str | None = None         # a killed recorder's log: what was recovered
 
     @property
     def hold_s(self) -> float | None:
@@ -113,8 +115,9 @@ def hold_figures(control: list[tuple[float, list[float], float | None]],
     return (t0, t1), rms, err
 
 
-def read_metadata(path: Path) -> dict:
-    with open(path, "rb") as f:
+def read_metadata(path) -> dict:
+    """name -> the last metadata record of that name (a path or a binary file)."""
+    with (open(path, "rb") if isinstance(path, (str, Path)) else path) as f:
         r = make_reader(f)
         out = {}
         for m in r.iter_metadata():
@@ -122,9 +125,34 @@ def read_metadata(path: Path) -> dict:
         return out
 
 
+def _finished(path: Path) -> bool:
+    """The file ends with an MCAP footer and magic (a recorder that was killed leaves none)."""
+    magic = b"\x89MCAP0\r\n"
+    with open(path, "rb") as f:
+        if f.read(8) != magic:
+            raise ValueError("not an MCAP file")
+        f.seek(0, 2)
+        if f.tell() < 16:
+            return False
+        f.seek(-8, 2)
+        return f.read(8) == magic
+
+
 def score_log(path: str | Path, rules: Rules | None = None) -> Score:
+    """Replay a log and score it; a log whose recorder was killed is salvaged first (in memory,
+    gcs/salvage.py) and what it holds is scored: `Score.salvage` says how much."""
     path = Path(path)
-    meta = read_metadata(path).get("flight", {})
+    if not _finished(path):
+        from .salvage import salvage_to_memory
+        info, buf = salvage_to_memory(path)
+        score = _score(path, lambda: io.BytesIO(buf.getvalue()), rules)
+        score.salvage = info.summary()
+        return score
+    return _score(path, lambda: open(path, "rb"), rules)
+
+
+def _score(path: Path, opener, rules: Rules | None) -> Score:
+    meta = read_metadata(opener()).get("flight", {})
     scenario = json.loads(meta["scenario"]) if "scenario" in meta else {}
     if rules is None:
         rules = Rules.from_episode(scenario.get("episode", {}))
@@ -135,7 +163,7 @@ def score_log(path: str | Path, rules: Rules | None = None) -> Score:
     control: list[tuple] = []            # (t, p_ref, m̂) of a flight with a hold
     truth_p: dict[float, list[float]] = {}
     mass = None
-    with open(path, "rb") as f:
+    with opener() as f:
         r = make_reader(f)
         for _schema, channel, message in r.iter_messages(log_time_order=True):
             topic = channel.topic

@@ -186,10 +186,12 @@ class Vehicle:
         return out
 
     def link_counts(self) -> dict:
-        """What the wire did to this episode's datagrams, and what the edge refused."""
-        return {"actuator_lost": self.delay.lost, "actuator_duplicated": self.delay.duplicated,
-                **self.sensors.counts(), "actuator_rejected": self.rejected,
+        """What the wire did to this episode's datagrams, and what the edge refused (only
+        when it refused something: rejected commands, dropped datagrams since the start)."""
+        edge = {"actuator_rejected": self.rejected,
                 **{f"dropped_{k}": n for k, n in self.link.dropped.items()}}
+        return {"actuator_lost": self.delay.lost, "actuator_duplicated": self.delay.duplicated,
+                **self.sensors.counts(), **{k: n for k, n in edge.items() if n}}
 
     def _await_answers(self, now_us: int) -> None:
         """Lockstep: before stepping past now, hold every answer that is due by now.
