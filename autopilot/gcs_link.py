@@ -14,6 +14,7 @@ lockstep stack still shows as alive.
 from __future__ import annotations
 
 import math
+import os
 import struct
 import time
 from typing import Callable
@@ -23,7 +24,7 @@ import numpy as np
 from landing_contract.controllers import check_param
 from landing_contract.hil import COMP_AUTOPILOT, SYSTEM, flip, flip_q
 from landing_contract.mavlink import incline_landing as d
-from landing_contract.mavudp import MavUdp, local
+from landing_contract.mavudp import SIGNING_KEY_ENV, MavUdp, load_key, local
 from landing_contract.ports import Ports
 
 from .gcs_validate import Edge, state_ok
@@ -53,6 +54,10 @@ def to_geodetic(p_world: np.ndarray) -> tuple[int, int, int]:
 class GcsLink:
     def __init__(self, ports: Ports, modes: Modes, params: "ParamTable"):
         self.link = MavUdp.bind(ports.autopilot_gcs, SYSTEM, COMP_AUTOPILOT, what="GCS link")
+        key_file = os.environ.get(SIGNING_KEY_ENV)
+        if key_file:                          # MAVLink 2 signing: only signed frames accepted
+            self.link.sign(load_key(key_file))
+        self._bad_sigs, self._bad_sigs_said = 0, 0.0
         self.peers = {local(ports.gcs), local(ports.offboard)}
         self.modes, self.params = modes, params
         self.intervals = dict(STREAMS)
@@ -159,6 +164,11 @@ class GcsLink:
                     handler(m, addr)
                 except (ValueError, OverflowError, TypeError, KeyError, IndexError) as e:
                     self.edge.refuse(m, addr, f"{m.get_type()} failed: {e}")
+        bad = self.link.dropped["signature"]
+        if bad != self._bad_sigs and time.monotonic() - self._bad_sigs_said >= 1.0:
+            self._bad_sigs_said = time.monotonic()     # said to the signed peers, once a second
+            self.statustext(f"rejected {bad - self._bad_sigs} badly signed frames", d.MAV_SEVERITY_WARNING)
+            self._bad_sigs = bad
 
     def _reply(self, msgs: list, addr) -> None:
         self.link.send(msgs, addr)

@@ -82,6 +82,7 @@ class Autopilot:
         """The simulation was reset: forget the flight (disarmed, no mission, new controller state)."""
         self.modes = Modes()
         self.gcs.modes = self.modes
+        self.gcs.state = {}           # the old world's estimate: arming takes the reset world's
         self.controller.reset()
         self.t, self.t_us_last = 0.0, -1
         self._answers.clear()

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from mcap.exceptions import McapError
 
+from landing_contract.mavudp import SigningKeyError
 from landing_contract.ports import PortBusy
 from landing_contract.scenario import ScenarioError, defaults, load, merge
 
@@ -58,9 +59,10 @@ def scenario_from_args(a) -> dict:
 def land(a) -> int:
     try:
         sc = scenario_from_args(a)
-        flight = Flight(sc, connect=a.connect, instance=a.instance, log_dir=a.log_dir)
+        flight = Flight(sc, connect=a.connect, instance=a.instance, log_dir=a.log_dir,
+                        signing_key=a.signing_key)
         r = flight.run()
-    except (ScenarioError, PortBusy, FlightError, LinkError) as e:
+    except (ScenarioError, PortBusy, FlightError, LinkError, SigningKeyError) as e:
         print(f"gcs: {e}", file=sys.stderr)
         log = getattr(locals().get("flight"), "log_path", None)
         if log is not None and Path(log).exists():
@@ -178,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     ld.add_argument("--connect", action="store_true", help="fly against a running `sitl up` stack")
     ld.add_argument("--instance", type=int, help="stack instance (default: a free one, or 0 with --connect)")
     ld.add_argument("--log-dir", default="logs")
+    ld.add_argument("--signing-key", metavar="FILE", help="sign the GCS link with this key"
+                    " (the key of `sitl up --signing-key` with --connect)")
     ld.add_argument("--exit-zero", action="store_true", help="exit 0 whatever the outcome")
     sc = sub.add_parser("score", help="replay logs and score them (Eq. 30)")
     sc.add_argument("logs", nargs="+")

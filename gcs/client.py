@@ -18,8 +18,11 @@ class LinkError(RuntimeError):
 
 
 class GroundStation:
-    def __init__(self, ports: Ports, on_frame: Callable[[bytes], None] | None = None):
+    def __init__(self, ports: Ports, on_frame: Callable[[bytes], None] | None = None,
+                 key: bytes | None = None):
         self.link = MavUdp.bind(ports.gcs, GCS_SYSTEM, GCS_COMPONENT, what="ground-station end of the GCS link")
+        if key is not None:                   # MAVLink 2 signing (the stack's --signing-key)
+            self.link.sign(key)
         self.autopilot = local(ports.autopilot_gcs)
         self.on_frame = on_frame
         self.last_heartbeat = 0.0

@@ -25,6 +25,7 @@ from landing_contract import bus
 from landing_contract.airframe import Airframe
 from landing_contract.hil import flip
 from landing_contract.liveness import PeerClock
+from landing_contract.mavudp import load_key
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.outcome import Outcome, penalty
 from landing_contract.ports import Ports, free_instance, release_instance
@@ -94,9 +95,12 @@ def mission_items(scenario: dict, world: dict, af: Airframe) -> list[tuple]:
 
 class Flight:
     def __init__(self, scenario: dict, connect: bool = False, instance: int | None = None,
-                 log_dir: str | Path = "logs", log_name: str | None = None, verbose: bool = True):
+                 log_dir: str | Path = "logs", log_name: str | None = None, verbose: bool = True,
+                 signing_key: str | None = None):
         validate(scenario)           # whole, before any process, socket or log file exists
         self.scenario, self.connect, self.verbose = scenario, connect, verbose
+        self.signing_key = signing_key                      # a key file: the GCS link is signed
+        self._key = load_key(signing_key) if signing_key else None
         self.instance = instance if instance is not None else (0 if connect else free_instance())
         self.ports = Ports(self.instance)
         stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -133,7 +137,9 @@ class Flight:
 
     def _query(self, verb: str, payload: dict | None = None, timeout: float = 5.0) -> dict:
         body = json.dumps(payload or {}).encode()
-        for r in self.rec.session.get(bus.control_key(self.instance, verb), payload=body, timeout=timeout):
+        token = self.stack.token if self.stack is not None else bus.read_token(self.instance)
+        for r in self.rec.session.get(bus.control_key(self.instance, verb), payload=body, timeout=timeout,
+                                      attachment=token):
             if r.ok is not None:
                 reply = json.loads(r.ok.payload.to_bytes())
                 if not reply.get("ok"):
@@ -157,7 +163,8 @@ class Flight:
         try:
             if not self.connect:
                 from sitl.stack import Stack, StackBusy
-                stack = Stack(self.instance, "lockstep", sc["controller"]["variant"], paused=True, quiet=True)
+                stack = Stack(self.instance, "lockstep", sc["controller"]["variant"], paused=True,
+                              quiet=True, signing_key=self.signing_key)
                 try:
                     note = stack.start()
                 except StackBusy as e:
@@ -173,7 +180,7 @@ class Flight:
                 self._query("pause")
             reply = self._query("reset", sc)
             world, self.episode = reply["world"], reply["episode"]
-            self.gs = GroundStation(self.ports, on_frame=self.rec.mavlink_frame)
+            self.gs = GroundStation(self.ports, on_frame=self.rec.mavlink_frame, key=self._key)
             self.gs.wait_heartbeat(STARTUP_TIMEOUT_S, self._check_alive)
             self._configure_controller()
             af = Airframe().with_overrides(**sc["plant"]["airframe"])

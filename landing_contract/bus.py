@@ -13,12 +13,15 @@ recorder knows whether it has everything.
 from __future__ import annotations
 
 import json
+import os
+import secrets
 import time
+from pathlib import Path
 from typing import Any, Callable
 
 import orjson
 
-from .ports import Ports
+from .ports import RUN_DIR, Ports
 
 PREFIX = "sitl"
 
@@ -115,6 +118,39 @@ def suffix_of(instance: int, full_key: str) -> str:
 def control_key(instance: int, verb: str) -> str:
     """Simulation control queryables (reset, pause, resume, episode rules)."""
     return f"{PREFIX}/{instance}/control/{verb}"
+
+
+#: verbs of the simulation control that change the simulation: answered only to a query whose
+#: zenoh attachment is the stack's token (`state` is open to any reader)
+GUARDED = ("reset", "pause", "resume")
+#: the vehicle's token comes in this environment variable (set by sitl.stack)
+TOKEN_ENV = "SITL_BUS_TOKEN"
+
+
+def token_file(instance: int) -> Path:
+    """Where `sitl up` (or a `gcs land` stack) keeps the instance's control token, readable by
+    its user only: a second tool reads it from here."""
+    return RUN_DIR / f"stack-{instance}.token"
+
+
+def new_token(instance: int) -> str:
+    """A fresh token for a stack starting on `instance`, written to `token_file` (mode 0600)."""
+    token = secrets.token_hex(16)
+    RUN_DIR.mkdir(parents=True, exist_ok=True)
+    f = token_file(instance)
+    f.unlink(missing_ok=True)
+    fd = os.open(f, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as out:
+        out.write(token + "\n")
+    return token
+
+
+def read_token(instance: int) -> str | None:
+    """The instance's token, or None if there is none (or it is not ours to read)."""
+    try:
+        return token_file(instance).read_text().strip() or None
+    except OSError:
+        return None
 
 
 def eos_ack_key(instance: int) -> str:

@@ -28,6 +28,8 @@ MAX_FRAMES = 8             # the most frames of one datagram any peer of this st
 PARSERS_MAX = 64           # senders remembered (one parser each); the oldest is forgotten
 EPOCH_2015 = 1420070400    # MAVLink signing time stamps: 10 µs units since 2015-01-01 UTC
 ONE_MINUTE = 6_000_000     # ... a new stream may be this far behind the receiver's clock
+#: the autopilot's GCS link signs with the key in this file (set by `sitl up --signing-key`)
+SIGNING_KEY_ENV = "SITL_SIGNING_KEY"
 
 
 def signing_now() -> int:

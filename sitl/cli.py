@@ -5,6 +5,7 @@ import argparse
 import sys
 import time
 
+from landing_contract.mavudp import SigningKeyError
 from landing_contract.ports import Ports
 from landing_contract.signals import stop_on_interrupt_or_terminate
 
@@ -21,16 +22,18 @@ def _endpoints(p: Ports) -> str:
 
 def up(a) -> int:
     stop_on_interrupt_or_terminate()          # Ctrl-C and `kill` stop the stack cleanly
-    stack = Stack(a.instance, a.clock, a.controller, scenario=a.scenario)
+    stack = Stack(a.instance, a.clock, a.controller, scenario=a.scenario, signing_key=a.signing_key)
     try:
         note = stack.start()
-    except StackBusy as e:
+    except (StackBusy, SigningKeyError) as e:
         print(f"sitl: {e}", file=sys.stderr)
         return 2
     if note:
         print(f"sitl: {note}", file=sys.stderr)
     print(f"sitl: stack {a.instance} up ({a.clock}, controller {a.controller})")
     print(_endpoints(stack.ports))
+    print(f"  GCS link signed (MAVLink 2 signing, key {a.signing_key}): unsigned frames are refused"
+          if a.signing_key else "  GCS link unsigned: any local process may command the vehicle")
     print("  stop with Ctrl-C or `sitl down" + (f" --instance {a.instance}`" if a.instance else "`"))
     sys.stdout.flush()
     try:
@@ -72,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     u.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     u.add_argument("--controller", default="proposed")
     u.add_argument("--scenario", help="scenario TOML for the world")
+    u.add_argument("--signing-key", metavar="FILE", help="sign the GCS link (MAVLink 2 signing) with"
+                   " this key: 32 bytes, 64 hex digits or a passphrase")
     dn = sub.add_parser("down", help="stop a stack started by `sitl up`")
     dn.add_argument("--instance", type=int, default=0)
     sub.add_parser("vehicle", help="run only the vehicle process", add_help=False)

@@ -21,7 +21,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from landing_contract.bus import TOKEN_ENV, new_token, token_file
 from landing_contract.host import stack_math_env
+from landing_contract.mavudp import SIGNING_KEY_ENV, load_key
 from landing_contract.ports import RUN_DIR, Ports
 
 PR_SET_PDEATHSIG = 1
@@ -86,6 +88,7 @@ def check_instance(instance: int) -> str:
                else f"`sitl down --instance {instance}` (no pid file: an orphan) or kill it")
         raise StackBusy(f"instance {instance} has a stack running already ({which}); stop it with"
                         f" {how}, or pick another --instance")
+    token_file(instance).unlink(missing_ok=True)
     if f.exists():
         f.unlink(missing_ok=True)
         return f"removed the stale pid file of instance {instance} (its processes are gone)"
@@ -101,6 +104,8 @@ class Stack:
     scenario: str | None = None
     paused: bool = False
     quiet: bool = False
+    signing_key: str | None = None        # key file: the GCS link signs (MAVLink 2 signing)
+    token: str | None = None              # the bus control token (set by start)
     procs: dict = field(default_factory=dict)
 
     @property
@@ -120,6 +125,12 @@ class Stack:
                 "--controller", self.controller, "--params", json.dumps(self.params)]
         RUN_DIR.mkdir(parents=True, exist_ok=True)
         env = {**os.environ, **stack_math_env()}
+        env.pop(SIGNING_KEY_ENV, None)
+        self.token = new_token(self.instance)          # the bus control's (landing_contract.bus)
+        env[TOKEN_ENV] = self.token
+        if self.signing_key:
+            load_key(self.signing_key)                 # one clear sentence now if unreadable
+            env[SIGNING_KEY_ENV] = str(Path(self.signing_key).resolve())
         owner = os.getpid()
         for name, cmd in (("vehicle", vcmd), ("autopilot", acmd)):
             err = open(self.errfile(name), "w")
@@ -172,6 +183,7 @@ class Stack:
         try:                                  # ours only: never another stack's pid file
             if json.loads(self.pidfile.read_text()) == {k: p.pid for k, p in self.procs.items()}:
                 self.pidfile.unlink(missing_ok=True)
+                token_file(self.instance).unlink(missing_ok=True)
         except (OSError, ValueError):
             pass
         return codes
@@ -210,4 +222,5 @@ def stop_instance(instance: int, timeout: float = 3.0) -> bool:
             except ProcessLookupError:
                 pass
     f.unlink(missing_ok=True)
+    token_file(instance).unlink(missing_ok=True)
     return True

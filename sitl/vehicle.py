@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import queue
 import sys
 import time
@@ -56,6 +57,8 @@ class Vehicle:
         self.session = bus.open_session(ports, "vehicle")
         self.pub = bus.Publisher(self.session, ports.instance, "vehicle")
         self.requests: queue.Queue = queue.Queue()
+        self.token = os.environ.get(bus.TOKEN_ENV) or None     # None: control open (no stack)
+        self.refused = 0                                        # control queries without it
         self._queryables = [
             self.session.declare_queryable(bus.control_key(ports.instance, verb), self._on_query(verb))
             for verb in ("reset", "pause", "resume", "state")]
@@ -69,6 +72,12 @@ class Vehicle:
     # -- simulation control (zenoh queryable -> main thread) ------------------------------------
     def _on_query(self, verb: str):
         def handler(q) -> None:
+            if self.token is not None and verb in bus.GUARDED and (
+                    q.attachment is None or q.attachment.to_bytes() != self.token.encode()):
+                self.refused += 1                  # only the stack's owner changes the simulation
+                q.reply(q.key_expr, json.dumps({"ok": False, "error": f"'{verb}' needs the stack's"
+                                                f" token ({bus.token_file(self.ports.instance)})"}).encode())
+                return
             payload = q.payload.to_bytes() if q.payload is not None else b""
             box: queue.Queue = queue.Queue()
             self.requests.put((verb, payload, box))

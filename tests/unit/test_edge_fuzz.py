@@ -273,3 +273,22 @@ def test_a_nan_command_is_held_and_counted(vehicle_end):
     for m in v._receive():
         v._queue(m)
     assert v.rejected == n + 1 and (v.command == 0.3).all()
+
+
+def test_arming_after_a_reset_takes_the_reset_worlds_reference(instance):
+    """`gcs land --connect` resets the world while paused and arms before any new sample: the
+    reference must not be the previous flight's last position (issue 18)."""
+    from autopilot.loop import Autopilot
+    n = free_instance(instance + 2)
+    ap = Autopilot(Ports(n), "lockstep", "baseline")
+    try:
+        fresh = ap.gcs.state.get("p", np.zeros(3))
+        ap.gcs.state = {"t": 30.0, "p": np.array([4.0, 0.5, 1.2]), "v": np.zeros(3),
+                        "q": np.array([1.0, 0, 0, 0]), "w": np.zeros(3)}     # after a landing
+        ap.reset()                                      # the HIL reset bit arrived
+        ap.gcs._command(d.MAV_CMD_COMPONENT_ARM_DISARM, [1.0] + [0.0] * 6, ("127.0.0.1", 9))
+        assert ap.modes.s.armed
+        assert np.array_equal(ap.modes.home, fresh) and np.array_equal(ap.modes.ref.p, fresh)
+    finally:
+        ap.close()
+        release_instance(n)
