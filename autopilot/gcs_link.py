@@ -14,17 +14,20 @@ lockstep stack still shows as alive.
 from __future__ import annotations
 
 import math
+import os
 import struct
 import time
 from typing import Callable
 
 import numpy as np
 
+from landing_contract.controllers import check_param
 from landing_contract.hil import COMP_AUTOPILOT, SYSTEM, flip, flip_q
 from landing_contract.mavlink import incline_landing as d
-from landing_contract.mavudp import MavUdp, local
+from landing_contract.mavudp import SIGNING_KEY_ENV, MavUdp, load_key, local
 from landing_contract.ports import Ports
 
+from .gcs_validate import Edge, state_ok
 from .modes import Item, Modes, mode_from_custom
 
 HOME_LAT, HOME_LON, HOME_ALT = 47.397742, 8.545594, 488.0    # PX4 SITL's default home
@@ -51,6 +54,10 @@ def to_geodetic(p_world: np.ndarray) -> tuple[int, int, int]:
 class GcsLink:
     def __init__(self, ports: Ports, modes: Modes, params: "ParamTable"):
         self.link = MavUdp.bind(ports.autopilot_gcs, SYSTEM, COMP_AUTOPILOT, what="GCS link")
+        key_file = os.environ.get(SIGNING_KEY_ENV)
+        if key_file:                          # MAVLink 2 signing: only signed frames accepted
+            self.link.sign(load_key(key_file))
+        self._bad_sigs, self._bad_sigs_said = 0, 0.0
         self.peers = {local(ports.gcs), local(ports.offboard)}
         self.modes, self.params = modes, params
         self.intervals = dict(STREAMS)
@@ -59,6 +66,7 @@ class GcsLink:
         self._upload: dict | None = None
         self.state: dict = {}                 # latest p, v, q, w, t from the loop
         self.on_frame: Callable[[bytes], None] | None = None
+        self.edge = Edge(self)
 
     # -- sending ------------------------------------------------------------------------------
     def send(self, msgs: list) -> None:
@@ -84,6 +92,10 @@ class GcsLink:
         st, s = self.state, self.modes.s
         if not st and name not in ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE"):
             return None
+        if st and not state_ok(st):
+            st = {}                        # never reported: a non-finite estimate
+            if name not in ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE"):
+                return None
         ms = int(st.get("t", 0.0) * 1000) & 0xFFFFFFFF
         if name == "HEARTBEAT":
             return self.heartbeat()
@@ -147,8 +159,16 @@ class GcsLink:
             if self.on_frame is not None:
                 self.on_frame(raw)
             handler = getattr(self, "_on_" + m.get_type().lower(), None)
-            if handler is not None:
-                handler(m, addr)
+            if handler is not None and self.edge.admit(m, addr):      # autopilot/gcs_validate.py
+                try:
+                    handler(m, addr)
+                except (ValueError, OverflowError, TypeError, KeyError, IndexError) as e:
+                    self.edge.refuse(m, addr, f"{m.get_type()} failed: {e}")
+        bad = self.link.dropped["signature"]
+        if bad != self._bad_sigs and time.monotonic() - self._bad_sigs_said >= 1.0:
+            self._bad_sigs_said = time.monotonic()     # said to the signed peers, once a second
+            self.statustext(f"rejected {bad - self._bad_sigs} badly signed frames", d.MAV_SEVERITY_WARNING)
+            self._bad_sigs = bad
 
     def _reply(self, msgs: list, addr) -> None:
         self.link.send(msgs, addr)
@@ -321,6 +341,8 @@ class ParamTable:
         return names.index(name) if name in names else None
 
     def set(self, name: str, value: float, armed: bool) -> tuple[bool, str]:
+        if not math.isfinite(value):
+            return False, f"{name} must be finite"
         if name == "CTRL_VARIANT":
             i = int(round(value))
             if armed:
@@ -335,6 +357,9 @@ class ParamTable:
             # and set again is the float32 image of the one in force; keep that one, so a flight
             # with a default set explicitly is bit-identical to one without
             return True, ""
+        why = check_param(ctl.name, name, value) if name in ctl.params else ""
+        if why:
+            return False, why
         try:
             ctl.set_param(name, value)
             return True, ""

@@ -25,10 +25,12 @@ from landing_contract import bus
 from landing_contract.airframe import Airframe
 from landing_contract.hil import flip
 from landing_contract.liveness import PeerClock
+from landing_contract.mavudp import load_key
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.outcome import Outcome, penalty
 from landing_contract.ports import Ports, free_instance, release_instance
-from landing_contract.scenario import platform_rise
+from landing_contract.controllers import CTRL_VARIANT, variant_names
+from landing_contract.scenario import platform_rise, validate
 
 from .client import GroundStation, LinkError
 from .recorder import Recorder, unused_path
@@ -94,11 +96,14 @@ def mission_items(scenario: dict, world: dict, af: Airframe) -> list[tuple]:
 class Flight:
     def __init__(self, scenario: dict, connect: bool = False, instance: int | None = None,
                  log_dir: str | Path = "logs", log_name: str | None = None, verbose: bool = True,
-                 stack=None):
+                 signing_key: str | None = None, stack=None):
         """`stack`: a lockstep stack (sitl.stack.Stack, started paused) that the flight uses and
         leaves running, reset over the bus (a campaign worker's); else the flight starts its own,
         or, with `connect`, flies the running `sitl up`'s."""
+        validate(scenario)           # whole, before any process, socket or log file exists
         self.scenario, self.connect, self.verbose = scenario, connect, verbose
+        self.signing_key = signing_key                      # a key file: the GCS link is signed
+        self._key = load_key(signing_key) if signing_key else None
         self.kept = stack
         if stack is not None:
             instance = stack.instance
@@ -138,7 +143,9 @@ class Flight:
 
     def _query(self, verb: str, payload: dict | None = None, timeout: float = 5.0) -> dict:
         body = json.dumps(payload or {}).encode()
-        for r in self.rec.session.get(bus.control_key(self.instance, verb), payload=body, timeout=timeout):
+        token = self.stack.token if self.stack is not None else bus.read_token(self.instance)
+        for r in self.rec.session.get(bus.control_key(self.instance, verb), payload=body, timeout=timeout,
+                                      attachment=token):
             if r.ok is not None:
                 reply = json.loads(r.ok.payload.to_bytes())
                 if not reply.get("ok"):
@@ -164,17 +171,25 @@ class Flight:
                 self.stack = self.kept
                 self._check_alive()
             elif not self.connect:
-                from sitl.stack import Stack
-                self.stack = Stack(self.instance, "lockstep", sc["controller"]["variant"], paused=True, quiet=True)
-                self.stack.start()
+                from sitl.stack import Stack, StackBusy
+                stack = Stack(self.instance, "lockstep", sc["controller"]["variant"], paused=True,
+                              quiet=True, signing_key=self.signing_key)
+                try:
+                    note = stack.start()
+                except StackBusy as e:
+                    raise FlightError(str(e)) from None
+                self.stack = stack
+                if note:
+                    self.say(f"gcs: {note}")
             self.rec = Recorder(self.ports, self.log_path)
             self.log_path = self.rec.path     # taken meanwhile by another flight: the next name
+            self.rec.start_metadata(self._flight_meta({"outcome": {"done": False, "reason": "in flight"}}))
             self._wait_bus()
             if self.connect or self.kept is not None:
                 self._query("pause")
             reply = self._query("reset", sc)
             world, self.episode = reply["world"], reply["episode"]
-            self.gs = GroundStation(self.ports, on_frame=self.rec.mavlink_frame)
+            self.gs = GroundStation(self.ports, on_frame=self.rec.mavlink_frame, key=self._key)
             self.gs.wait_heartbeat(STARTUP_TIMEOUT_S, self._check_alive)
             self._configure_controller()
             af = Airframe().with_overrides(**sc["plant"]["airframe"])
@@ -200,11 +215,7 @@ class Flight:
 
     def _configure_controller(self) -> None:
         c = self.scenario["controller"]
-        from autopilot.control import variant_names
-        variants = variant_names()
-        if c["variant"] not in variants:
-            raise FlightError(f"unknown controller {c['variant']!r}; choose one of {', '.join(variants)}")
-        self.gs.set_param("CTRL_VARIANT", variants.index(c["variant"]))
+        self.gs.set_param(CTRL_VARIANT, variant_names().index(c["variant"]))   # checked by validate
         for name, value in c["params"].items():
             got = self.gs.set_param(name, value)
             if not math.isclose(got, value, rel_tol=1e-6, abs_tol=1e-9):
@@ -276,13 +287,16 @@ class Flight:
                          "rtf": result.rtf, "wall_s": result.wall_s})
 
     def _close_log(self, extra: dict) -> None:
-        sc = self.scenario
         if self.gs is not None:
             self.gs.close()
             self.gs = None
         if self.rec is not None:
-            self.rec.close({"scenario": sc, "seed": str(sc["seed"]), "instance": str(self.instance),
-                            "clock": "realtime" if self.connect else "lockstep", **extra})
+            self.rec.close(self._flight_meta(extra))
+
+    def _flight_meta(self, extra: dict) -> dict:
+        sc = self.scenario
+        return {"scenario": sc, "seed": str(sc["seed"]), "instance": str(self.instance),
+                "clock": "realtime" if self.connect else "lockstep", **extra}
 
     def _abort(self, e: BaseException) -> None:
         try:

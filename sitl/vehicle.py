@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import queue
 import sys
 import time
@@ -22,7 +24,7 @@ import numpy as np
 from landing_contract import bus, hil, hil_codec, realtime
 from landing_contract.liveness import PEER_TIMEOUT_S, STARTUP_GRACE_S, PeerClock
 from landing_contract.mavlink import incline_landing as d
-from landing_contract.mavudp import MavUdp
+from landing_contract.mavudp import MavUdp, local
 from landing_contract.outcome import Judge, Rules
 from landing_contract.ports import PortBusy, Ports
 from landing_contract.scenario import ScenarioError, defaults, merge
@@ -45,10 +47,16 @@ class Vehicle:
     def __init__(self, ports: Ports, clock: str, scenario: dict, paused: bool):
         self.ports, self.clock = ports, clock
         self.lockstep = clock == "lockstep"
-        self.link = MavUdp.bind(ports.hil, hil.SYSTEM, hil.COMP_VEHICLE, what="HIL link")
+        # pinned: only the autopilot's address (4660 + N) and ids are read, and sent to
+        self.link = MavUdp.bind(ports.hil, hil.SYSTEM, hil.COMP_VEHICLE, what="HIL link",
+                                peer=local(ports.autopilot_hil),
+                                peer_ids=(hil.SYSTEM, hil.COMP_AUTOPILOT), max_frames=4)
+        self.rejected = 0                # actuator commands not applied (not finite, range, stamp)
         self.session = bus.open_session(ports, "vehicle")
         self.pub = bus.Publisher(self.session, ports.instance, "vehicle")
         self.requests: queue.Queue = queue.Queue()
+        self.token = os.environ.get(bus.TOKEN_ENV) or None     # None: control open (no stack)
+        self.refused = 0                                        # control queries without it
         self._queryables = [
             self.session.declare_queryable(bus.control_key(ports.instance, verb), self._on_query(verb))
             for verb in ("reset", "pause", "resume", "state")]
@@ -64,6 +72,12 @@ class Vehicle:
     # -- simulation control (zenoh queryable -> main thread) ------------------------------------
     def _on_query(self, verb: str):
         def handler(q) -> None:
+            if self.token is not None and verb in bus.GUARDED and (
+                    q.attachment is None or q.attachment.to_bytes() != self.token.encode()):
+                self.refused += 1                  # only the stack's owner changes the simulation
+                q.reply(q.key_expr, json.dumps({"ok": False, "error": f"'{verb}' needs the stack's"
+                                                f" token ({bus.token_file(self.ports.instance)})"}).encode())
+                return
             payload = q.payload.to_bytes() if q.payload is not None else b""
             box: queue.Queue = queue.Queue()
             self.requests.put((verb, payload, box))
@@ -79,7 +93,10 @@ class Vehicle:
             verb, payload, box = self.requests.get_nowait()
             try:
                 if verb == "reset":
-                    self.reset(merge(defaults(), json.loads(payload or b"{}"), "reset request"))
+                    sc = json.loads(payload or b"{}")
+                    if not isinstance(sc, dict):
+                        raise ScenarioError("reset request: the scenario must be a JSON object")
+                    self.reset(merge(defaults(), sc, "reset request"))
                     box.put((True, {"world": self.world.describe(), "t": self.t, "episode": self.episode}))
                 elif verb == "pause":
                     self.paused = True
@@ -89,7 +106,7 @@ class Vehicle:
                     box.put((True, {"t": self.t}))
                 else:
                     box.put((True, self.state()))
-            except (ScenarioError, ValueError, KeyError) as e:
+            except (ScenarioError, ValueError, KeyError, TypeError, AttributeError) as e:
                 box.put((False, {"error": str(e)}))
 
     def state(self) -> dict:
@@ -120,6 +137,8 @@ class Vehicle:
         self.t = 0.0
         self.command = np.zeros(4)
         self.armed = False
+        self._sent_us = -1                      # the newest sample stamp sent this episode
+        self.rejected = 0
         if self.autopilot is not None:          # tell the autopilot before anyone else can
             self.link.send([hil.reset_message(0)], self.autopilot)
         self.pub.put("vehicle/episode", 0.0, {"event": "start", "episode": self.episode, "info": {
@@ -178,9 +197,12 @@ class Vehicle:
         return out
 
     def link_counts(self) -> dict:
-        """What the wire did to this episode's datagrams."""
+        """What the wire did to this episode's datagrams, and what the edge refused (only
+        when it refused something: rejected commands, dropped datagrams since the start)."""
+        edge = {"actuator_rejected": self.rejected,
+                **{f"dropped_{k}": n for k, n in self.link.dropped.items()}}
         counts = {"actuator_lost": self.delay.lost, "actuator_duplicated": self.delay.duplicated,
-                  **self.sensors.counts()}
+                  **self.sensors.counts(), **{k: n for k, n in edge.items() if n}}
         if not self.lockstep:                    # wall-clock pacing: steps begun a period late
             counts["late_steps"] = self.late_steps
         return counts
@@ -236,7 +258,14 @@ class Vehicle:
                                                         0, 0, d.MAV_STATE_ACTIVE, 3)], self.autopilot)
 
     def _queue(self, m) -> None:
-        u = np.array(m.controls[:4])
+        """Put an answer on the ESC's delay line; one that is not four finite commands in
+        [-1, 1] answering a sample sent is never applied (the ESC holds the last), counted."""
+        c = m.controls[:4]
+        if not (all(math.isfinite(x) and -1.0 <= x <= 1.0 for x in c)
+                and m.time_usec <= self._sent_us):
+            self.rejected += 1
+            return
+        u = np.array(c)
         armed = bool(m.mode & d.MAV_MODE_FLAG_SAFETY_ARMED)
         t_d = self._delivered_at.get(m.time_usec, m.time_usec)    # τ_d runs from the delivery
         self.delay.push(t_d * 1e-6, (u, armed), key=m.time_usec)   # draws: one per sample
@@ -265,6 +294,7 @@ class Vehicle:
             frame = hil_codec.encode_sensor_step(self.link.mav, sample)
             for t_us, fr, repeated in self.sensors.deliver(now_us, frame, now_us * 1e-6):
                 self.link.send_raw(fr, self.autopilot)
+                self._sent_us = max(self._sent_us, t_us)
                 if repeated:                    # answered or awaited already: nothing to track
                     continue
                 if self.lockstep:
