@@ -117,7 +117,7 @@ def parts(steps: int) -> list[tuple[str, float]]:
         ("ESC draws (prepare)", lambda: esc.prepare(m.dt)),
         ("rotor_step kernel", lambda: sk.rotor_step(u, True, s.vec, esc.rec, esc.hist, esc.ar, esc.ring,
                                                     esc.normals, m.aero.rec, m.dt, res)),
-        ("apply_wrench (2 PyBullet calls)", lambda: w.apply_wrench(res[16:19].tolist(), res[19:22].tolist(), com)),
+        ("apply_wrench (3 PyBullet calls)", lambda: w.apply_wrench(res[16:19].tolist(), res[19:22].tolist(), com, s.R)),
         ("LuGre (_apply_lugre)", lambda: m._apply_lugre(s)),
         ("sense()", m.sense),
         ("  IMU", lambda: m.imu.sample(s.f_b, s.w, m.dt)),

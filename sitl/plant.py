@@ -394,7 +394,7 @@ class VehicleModel:
         self.omega, self.thrust = res[out["omega"]], res[out["thrust"]]
         world = self.world
         world.apply_wrench(res[out["force"]].tolist(), res[out["torque"]].tolist(),
-                           s.vec[sk.STATE_SLICES["com"]].tolist())
+                           s.vec[sk.STATE_SLICES["com"]].tolist(), s.R)
         world.step()
         self.state = self._snapshot(s.t + self.dt, s)
         if self.lugre is not None:

@@ -232,7 +232,6 @@ class World:
         resist (pitch from a CoM offset under reverse thrust, yaw from the rotors) would slip
         them by Δω × r every step: a steady creep of 0.02-0.03 m/s on the platform.
         """
-        c = self.cid
         cx, cy, _ = self._com_b.tolist()
         f_z = float(np.sum(thrust))
         mx = my = 0.0
@@ -246,18 +245,19 @@ class World:
         if force_b is not None:                            # at the body origin, −c from the CoM
             f_b += force_b
             m_b += cross3(-self._com_b, force_b)
-        com = p + R @ self._com_b
-        pb.applyExternalForce(self.body, -1, (R @ f_b).tolist(), com.tolist(), pb.WORLD_FRAME,
-                              physicsClientId=c)
-        w = np.asarray(pb.getBaseVelocity(self.body, physicsClientId=c)[1])
-        pb.resetBaseVelocity(self.body, angularVelocity=(w + R @ (self._inv_inertia_b @ m_b) * self.dt).tolist(),
-                             physicsClientId=c)
+        self.apply_wrench((R @ f_b).tolist(), (R @ m_b).tolist(), (p + R @ self._com_b).tolist(), R)
 
-    def apply_wrench(self, force: list, torque: list, com: list) -> None:
+    def apply_wrench(self, force: list, torque: list, com: list, R: np.ndarray) -> None:
         """A world force at the CoM (`com`, exactly as read: no moment) and a world torque about
-        it: the whole wrench of one step in two calls (see plant.rotor_wrench_reference)."""
-        pb.applyExternalForce(self.body, -1, force, com, pb.WORLD_FRAME, physicsClientId=self.cid)
-        pb.applyExternalTorque(self.body, -1, torque, pb.WORLD_FRAME, physicsClientId=self.cid)
+        it: the whole wrench of one step (see plant.rotor_wrench_reference). The torque enters
+        as the angular-velocity increment R I⁻¹ Rᵀ τ dt before the solve, as in
+        `apply_rotor_wrench` (why: its docstring): an external torque would creep the feet."""
+        c = self.cid
+        pb.applyExternalForce(self.body, -1, force, com, pb.WORLD_FRAME, physicsClientId=c)
+        w = pb.getBaseVelocity(self.body, physicsClientId=c)[1]
+        dw = R @ (self._inv_inertia_b @ (R.T @ np.asarray(torque))) * self.dt
+        pb.resetBaseVelocity(self.body, angularVelocity=[w[0] + dw[0], w[1] + dw[1], w[2] + dw[2]],
+                             physicsClientId=c)
 
     def step(self) -> None:
         pb.stepSimulation(physicsClientId=self.cid)

@@ -228,25 +228,31 @@ def test_plant_step_is_its_reference_through_a_touchdown(effects):
 
 
 def test_one_wrench_at_the_com_is_the_forces_at_their_points():
-    """The combined wrench gives PyBullet's own sum of the forces at the hubs (to rounding)."""
+    """The combined wrench moves the CoM as PyBullet's own sum of the forces at the hubs does (to
+    rounding), and turns the body by the torque those forces make about the CoM: one step of
+    I ω̇ = τ (the increment `World.apply_wrench` adds before the solve)."""
     a, b = _descent(), _descent()
     s = a.state
     thrust, fb, tb = np.array([2.0, 3.5, 1.0, 2.5]), np.array([0.3, -0.2, 0.1]), np.array([0.02, -0.01, 0.05])
     F, T = rotor_wrench_reference(thrust, fb, tb, s, a._hubs_b)
-    a.world.apply_wrench(F, T, s.vec[sk.STATE_SLICES["com"]].tolist())
+    w0 = np.asarray(pybullet.getBaseVelocity(a.world.body, physicsClientId=a.world.cid)[1])
+    a.world.apply_wrench(F, T, s.vec[sk.STATE_SLICES["com"]].tolist(), s.R)
     wb, c = b.world, b.world.cid
     hubs = s.p + b._hubs_b @ s.R.T
     for i in range(4):
         pybullet.applyExternalForce(wb.body, -1, (s.R[:, 2] * thrust[i]).tolist(), hubs[i].tolist(),
                                     pybullet.WORLD_FRAME, physicsClientId=c)
-    pybullet.applyExternalTorque(wb.body, -1, (s.R @ tb).tolist(), pybullet.WORLD_FRAME, physicsClientId=c)
     pybullet.applyExternalForce(wb.body, -1, (s.R @ fb).tolist(), s.p.tolist(), pybullet.WORLD_FRAME,
                                 physicsClientId=c)
     for m in (a, b):
         m.world.step()
     ra, rb = np.empty(13), np.empty(13)
     a.world.read_state(ra), b.world.read_state(rb)
-    np.testing.assert_allclose(ra, rb, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ra[0:3], rb[0:3], rtol=0, atol=1e-12)     # the CoM's motion
+    np.testing.assert_allclose(ra[7:10], rb[7:10], rtol=0, atol=1e-12)
+    # the hubs' moments and τ_b about the CoM, in one step of a free body (ω × Iω adds ~1e-8 here)
+    I_w = s.R @ a.world.plant.inertia @ s.R.T
+    np.testing.assert_allclose(ra[10:13] - w0, np.linalg.solve(I_w, T) * a.dt, rtol=1e-4, atol=1e-9)
     assert np.abs(ra[10:13]).max() > 1e-4          # the torques acted
     a.close(), b.close()
 
