@@ -1,12 +1,14 @@
-"""The autopilot's GCS link: MAVLink 2 over UDP to any ground station.
+"""The autopilot's GCS link: MAVLink 2 over UDP to any ground station, presented as PX4.
 
 Binds 18570+N and sends to 14550+N (QGC, MAVProxy) and 14540+N (MAVSDK) as PX4 SITL does, plus
-every address that has spoken to it. Serves: HEARTBEAT (component 1), SYS_STATUS, ATTITUDE,
-LOCAL_POSITION_NED, GLOBAL_POSITION_INT, EXTENDED_SYS_STATE, HOME_POSITION, STATUSTEXT;
-COMMAND_LONG / COMMAND_INT answered by COMMAND_ACK (arm/disarm, take off, land, set mode,
-mission start, change speed, request message, set message interval, the dialect's incline
-land); the mission protocol (upload and download, MISSION_ITEM_INT); the parameter protocol
-(controller gains are parameters; CTRL_VARIANT chooses the controller while disarmed).
+every address that has spoken to it. HEARTBEAT says MAV_AUTOPILOT_PX4 with PX4's custom modes
+(autopilot/px4.py); the streams QGC shows are built in autopilot/telemetry.py; the mission
+protocol (mission, rally; fences refused) is autopilot/mission.py; arming checks and
+auto-disarm are autopilot/safety.py. COMMAND_LONG / COMMAND_INT are answered by COMMAND_ACK:
+arm/disarm, take off, land, return, reposition, set mode (PX4's main/sub mode), set home, get
+home, mission start, change speed, request message / autopilot capabilities / protocol version,
+set / get message interval, the dialect's incline land. The parameter protocol: controller
+gains are parameters; CTRL_VARIANT chooses the controller while disarmed.
 
 Telemetry streams are paced in simulation time; HEARTBEAT in wall time (1 Hz) so that a paused
 lockstep stack still shows as alive.
@@ -20,32 +22,19 @@ from typing import Callable
 
 import numpy as np
 
-from landing_contract.hil import COMP_AUTOPILOT, SYSTEM, flip, flip_q
+from landing_contract.geo import HOME_ALT, to_local
+from landing_contract.hil import COMP_AUTOPILOT, SYSTEM, flip
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.mavudp import MavUdp, local
 from landing_contract.ports import Ports
 
-from .modes import Item, Modes, mode_from_custom
+from . import px4, safety
+from .mission import GLOBAL_AMSL, GLOBAL_REL, MissionServer
+from .modes import Item, Modes
+from .telemetry import MSG_IDS, NAMES, STREAMS, Telemetry, euler_frd  # noqa: F401 (euler_frd: API)
 
-HOME_LAT, HOME_LON, HOME_ALT = 47.397742, 8.545594, 488.0    # PX4 SITL's default home
-EARTH_R = 6378137.0
-
-# message -> default interval [s] of simulation time
-STREAMS = {
-    "ATTITUDE": 0.02, "LOCAL_POSITION_NED": 0.02, "GLOBAL_POSITION_INT": 0.1,
-    "EXTENDED_SYS_STATE": 0.2, "SYS_STATUS": 1.0, "HOME_POSITION": 2.0,
-}
-MSG_IDS = {name: getattr(d, f"MAVLINK_MSG_ID_{name}") for name in STREAMS}
-MSG_IDS["HEARTBEAT"] = d.MAVLINK_MSG_ID_HEARTBEAT
-NAMES = {v: k for k, v in MSG_IDS.items()}
-
-
-def to_geodetic(p_world: np.ndarray) -> tuple[int, int, int]:
-    """Flat-earth local -> lat/lon [1e-7 deg], alt [mm] AMSL."""
-    n, e, dn = flip(p_world)
-    lat = HOME_LAT + math.degrees(n / EARTH_R)
-    lon = HOME_LON + math.degrees(e / (EARTH_R * math.cos(math.radians(HOME_LAT))))
-    return int(round(lat * 1e7)), int(round(lon * 1e7)), int(round((HOME_ALT - dn) * 1000))
+#: COMMAND_LONG's frame for the commands with a position in params 5-7: lat, lon [deg], AMSL [m]
+LONG_FRAME = d.MAV_FRAME_GLOBAL
 
 
 class GcsLink:
@@ -55,10 +44,14 @@ class GcsLink:
         self.modes, self.params = modes, params
         self.intervals = dict(STREAMS)
         self._next = {k: 0.0 for k in STREAMS}
+        self._due = 0.0
         self._last_hb = 0.0
-        self._upload: dict | None = None
-        self.state: dict = {}                 # latest p, v, q, w, t from the loop
-        self.on_frame: Callable[[bytes], None] | None = None
+        self.state: dict = {}                 # latest p, v, q, w, t, thrust, u, armed from the loop
+        self.on_frame: Callable[[bytes], None] | None = None     # frames received
+        self.on_sent: Callable[[bytes], None] | None = None      # frames sent
+        self.telemetry = Telemetry(self)
+        self.missions = MissionServer(lambda: self.modes, self._reply)
+        self.disarm_watch = safety.AutoDisarm()
 
     # -- sending ------------------------------------------------------------------------------
     def send(self, msgs: list) -> None:
@@ -67,6 +60,8 @@ class GcsLink:
         data = self.link.pack(msgs)
         for peer in self.peers:
             self.link.send_raw(data, peer)
+        if self.on_sent is not None:
+            self.on_sent(data)
 
     def statustext(self, text: str, severity: int = d.MAV_SEVERITY_INFO) -> None:
         self.send([d.MAVLink_statustext_message(severity, text[:50].encode(), 0, 0)])
@@ -77,57 +72,35 @@ class GcsLink:
         if s.armed:
             base |= d.MAV_MODE_FLAG_SAFETY_ARMED
         state = d.MAV_STATE_ACTIVE if s.armed else d.MAV_STATE_STANDBY
-        return d.MAVLink_heartbeat_message(d.MAV_TYPE_QUADROTOR, d.MAV_AUTOPILOT_GENERIC, base,
+        return d.MAVLink_heartbeat_message(d.MAV_TYPE_QUADROTOR, d.MAV_AUTOPILOT_PX4, base,
                                            self.modes.custom_mode(), state, 3)
 
     def build(self, name: str):
-        st, s = self.state, self.modes.s
-        if not st and name not in ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE"):
-            return None
-        ms = int(st.get("t", 0.0) * 1000) & 0xFFFFFFFF
-        if name == "HEARTBEAT":
-            return self.heartbeat()
-        if name == "ATTITUDE":
-            r, p, y = euler_frd(st["q"])
-            w = flip(st["w"])
-            return d.MAVLink_attitude_message(ms, r, p, y, w[0], w[1], w[2])
-        if name == "LOCAL_POSITION_NED":
-            pn, vn = flip(st["p"]), flip(st["v"])
-            return d.MAVLink_local_position_ned_message(ms, *pn, *vn)
-        if name == "GLOBAL_POSITION_INT":
-            lat, lon, alt = to_geodetic(st["p"])
-            vn = flip(st["v"])
-            rel = int(round(st["p"][2] * 1000 - self.modes.home[2] * 1000))
-            hdg = int(round(math.degrees(euler_frd(st["q"])[2]) % 360 * 100))
-            return d.MAVLink_global_position_int_message(ms, lat, lon, alt, rel, *(int(round(x * 100)) for x in vn), hdg)
-        if name == "EXTENDED_SYS_STATE":
-            return d.MAVLink_extended_sys_state_message(d.MAV_VTOL_STATE_MC, s.landed_state)
-        if name == "SYS_STATUS":
-            sensors = (d.MAV_SYS_STATUS_SENSOR_3D_GYRO | d.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                       | d.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | d.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-                       | d.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | d.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-            return d.MAVLink_sys_status_message(sensors, sensors, sensors, int(st.get("load", 0) * 10),
-                                                16800, -1, -1, 0, 0, 0, 0, 0, 0)
-        if name == "HOME_POSITION":
-            lat, lon, alt = to_geodetic(self.modes.home)
-            hn = flip(self.modes.home)
-            return d.MAVLink_home_position_message(lat, lon, alt, *hn, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
-        return None
+        return self.telemetry.build(name)
 
     def stream(self, t: float) -> None:
-        """Send every stream whose interval (simulation time) has elapsed."""
+        """Once a cycle: auto-disarm, the battery, and every stream whose interval (simulation
+        time) has elapsed."""
+        why = self.disarm_watch.update(t, self.state, self.modes)
+        if why:
+            self.modes.arm(False, np.asarray(self.state["p"]))
+            self.statustext(why, d.MAV_SEVERITY_CRITICAL)
+        self.telemetry.step(t)
         out = []
-        for name, iv in self.intervals.items():
-            if iv > 0 and t >= self._next[name]:
-                self._next[name] = t + iv
-                m = self.build(name)
-                if m is not None:
-                    out.append(m)
+        if t >= self._due:
+            for name, iv in self.intervals.items():
+                if iv > 0 and t >= self._next[name]:
+                    self._next[name] = t + iv
+                    m = self.build(name)
+                    if m is not None:
+                        out.append(m)
+            live = [self._next[k] for k, iv in self.intervals.items() if iv > 0]
+            self._due = min(live) if live else math.inf
         for kind, value in self.modes.s.events:
             if kind == "reached":
                 out.append(d.MAVLink_mission_item_reached_message(value))
             elif kind == "current":
-                out.append(d.MAVLink_mission_current_message(value))
+                out.append(self.build("MISSION_CURRENT"))
             elif kind == "touchdown":
                 out.append(d.MAVLink_statustext_message(d.MAV_SEVERITY_INFO,
                                                         f"touchdown at t={value:.3f}s".encode(), 0, 0))
@@ -151,33 +124,108 @@ class GcsLink:
                 handler(m, addr)
 
     def _reply(self, msgs: list, addr) -> None:
-        self.link.send(msgs, addr)
+        data = self.link.send(msgs, addr)
+        if self.on_sent is not None:
+            self.on_sent(data)
 
-    def _ack(self, cmd: int, ok: bool, addr, why: str = "") -> None:
-        result = d.MAV_RESULT_ACCEPTED if ok else (d.MAV_RESULT_DENIED if why else d.MAV_RESULT_UNSUPPORTED)
+    def _ack(self, cmd: int, ok: bool, addr, why: str = "", result: int | None = None) -> None:
+        if result is None:
+            result = d.MAV_RESULT_ACCEPTED if ok else (d.MAV_RESULT_DENIED if why else d.MAV_RESULT_UNSUPPORTED)
         msgs = [d.MAVLink_command_ack_message(cmd, result, 0, 0, 0, 0)]
         if why:
             msgs.append(d.MAVLink_statustext_message(d.MAV_SEVERITY_WARNING, why[:50].encode(), 0, 0))
         self._reply(msgs, addr)
 
     def _on_command_long(self, m, addr) -> None:
-        self._command(m.command, [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7], addr)
+        self._command(m.command, [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7],
+                      addr, LONG_FRAME)
 
     def _on_command_int(self, m, addr) -> None:
-        self._command(m.command, [m.param1, m.param2, m.param3, m.param4, m.x * 1e-4, m.y * 1e-4, m.z], addr)
+        if m.frame in GLOBAL_AMSL + GLOBAL_REL:
+            xy = [m.x * 1e-7, m.y * 1e-7]                 # degE7 -> deg
+        else:
+            xy = [m.x * 1e-4, m.y * 1e-4]                 # local: 1e-4 m
+        self._command(m.command, [m.param1, m.param2, m.param3, m.param4, *xy, m.z], addr, m.frame)
 
-    def _command(self, cmd: int, p: list, addr) -> None:
+    def _on_set_mode(self, m, addr) -> None:
+        """SET_MODE (11, deprecated, still sent by older tools): the packed custom_mode."""
+        name = px4.decode_custom(m.custom_mode) if m.base_mode & d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else None
+        here = np.asarray(self.state.get("p", np.zeros(3)))
+        ok, why = self._set_mode(name, here)
+        self._ack(d.MAV_CMD_DO_SET_MODE, ok, addr, why)
+
+    def _on_timesync(self, m, addr) -> None:
+        """TIMESYNC request (tc1 = 0): answered with our time [ns] and the sender's ts1."""
+        if m.tc1 == 0:
+            self._reply([d.MAVLink_timesync_message(int(self.state.get("t", 0.0) * 1e9), m.ts1)], addr)
+
+    def _set_mode(self, name: str | None, here) -> tuple[bool, str]:
+        if name is None:
+            return False, "unknown mode"
+        if name not in px4.FLOWN:
+            return False, f"mode {name} is not flown here"
+        return self.modes.set_mode(name, here)
+
+    def _world(self, p: list, frame: int, alt_rel_home: bool = False) -> np.ndarray | None:
+        """Params 5-7 of a positional command -> world point; NaN fields are "where it is"."""
+        here = np.asarray(self.state.get("p", np.zeros(3)), dtype=float)
+        lat, lon, alt = p[4], p[5], p[6]
+        if frame in GLOBAL_AMSL + GLOBAL_REL:
+            if not (math.isfinite(lat) and math.isfinite(lon)) or (lat == 0 and lon == 0):
+                n, e = flip(here)[:2]
+            else:
+                n, e, _ = to_local(lat, lon, 0.0)
+            if not math.isfinite(alt):
+                dn = flip(here)[2]
+            else:
+                amsl = alt + HOME_ALT + float(self.modes.home[2]) if frame in GLOBAL_REL else alt
+                dn = HOME_ALT - amsl
+            return np.array(flip((n, e, dn)))
+        if frame in (d.MAV_FRAME_LOCAL_NED,):
+            return np.array(flip((lat, lon, alt)))
+        return None
+
+    def _command(self, cmd: int, p: list, addr, frame: int = LONG_FRAME) -> None:
         modes, here = self.modes, np.asarray(self.state.get("p", np.zeros(3)))
         ok, why = False, ""
         if cmd == d.MAV_CMD_COMPONENT_ARM_DISARM:
-            ok, why = modes.arm(p[0] > 0.5, here)
-            if ok and p[0] > 0.5 and self.on_arm is not None:
+            arm = p[0] > 0.5
+            if arm and not modes.s.armed:
+                if not self.state and self.defer_prearm:
+                    # a paused lockstep world before its first sample: armed now, checked on
+                    # that sample before the controller runs (check_deferred_prearm)
+                    ok, why = True, ""
+                    self.prearm_pending = True
+                else:
+                    ok, why = safety.prearm(self.state)
+                if ok:
+                    ok, why = modes.arm(True, here)
+            else:
+                ok, why = modes.arm(arm, here)
+            if ok and arm and self.on_arm is not None:
                 self.on_arm()
         elif cmd == d.MAV_CMD_NAV_TAKEOFF:
-            alt = p[6] - HOME_ALT if p[6] > 100 else p[6]     # AMSL (QGC) or relative
+            home_amsl = HOME_ALT + float(modes.home[2])
+            alt = p[6] - home_amsl if p[6] > 100 else p[6]     # AMSL (QGC, MAVSDK) or relative
             ok, why = modes.takeoff(here, alt if alt == alt and alt > 0 else 2.5)
         elif cmd == d.MAV_CMD_NAV_LAND:
             ok, why = modes.land(here)
+        elif cmd == d.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            ok, why = modes.rtl(here)
+        elif cmd == d.MAV_CMD_DO_REPOSITION:
+            target = self._world(p, frame)
+            ok, why = modes.reposition(target) if target is not None else (False, "unsupported frame")
+        elif cmd == d.MAV_CMD_DO_SET_HOME:
+            target = here if p[0] > 0.5 else self._world(p, frame)
+            if target is None:
+                why = "unsupported frame"
+            else:
+                modes.home = np.asarray(target, dtype=float).copy()
+                ok = True
+        elif cmd == d.MAV_CMD_GET_HOME_POSITION:
+            self._ack(cmd, True, addr)
+            self._reply([self.build("HOME_POSITION")], addr)
+            return
         elif cmd == d.MAV_CMD_NAV_INCLINE_LAND:
             ok, why = modes.incline_land(here, Item(cmd, tuple(p[:4]), p[4], p[5], p[6]))
         elif cmd == d.MAV_CMD_MISSION_START:
@@ -187,75 +235,71 @@ class GcsLink:
                 modes.descent_speed = float(p[1])
                 ok = True
         elif cmd == d.MAV_CMD_DO_SET_MODE:
-            name = mode_from_custom(int(p[1]))
-            ok, why = modes.set_mode(name, here) if name else (False, "unknown mode")
-        elif cmd == d.MAV_CMD_REQUEST_MESSAGE:
-            msg = self.build(NAMES.get(int(p[0]), ""))
+            name = px4.decode(p[1], p[2]) if int(p[0]) & d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else None
+            ok, why = self._set_mode(name, here)
+        elif cmd in (d.MAV_CMD_REQUEST_MESSAGE, d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            mid = int(p[0]) if cmd == d.MAV_CMD_REQUEST_MESSAGE else d.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            msg = self.build(NAMES.get(mid, ""))
             if msg is not None:
                 self._ack(cmd, True, addr)
                 self._reply([msg], addr)
                 return
-            why = f"message {int(p[0])} is not available"
+            why = f"message {mid} is not available"
         elif cmd == d.MAV_CMD_SET_MESSAGE_INTERVAL:
             name = NAMES.get(int(p[0]))
             if name in self.intervals:
                 iv = p[1]
                 self.intervals[name] = STREAMS[name] if iv == 0 else (0.0 if iv < 0 else iv * 1e-6)
+                self._next[name] = 0.0
+                self._due = 0.0
                 ok = True
             else:
                 why = f"message {int(p[0])} cannot be streamed"
+        elif cmd == d.MAV_CMD_GET_MESSAGE_INTERVAL:
+            name = NAMES.get(int(p[0]))
+            if name in self.intervals:
+                iv = self.intervals[name]
+                self._ack(cmd, True, addr)
+                self._reply([d.MAVLink_message_interval_message(int(p[0]), int(iv * 1e6) if iv > 0 else -1)], addr)
+                return
+            why = f"message {int(p[0])} is not streamed"
+        # MAV_CMD_REQUEST_PROTOCOL_VERSION: the dialect (pymavlink's common.xml) has no
+        # PROTOCOL_VERSION message to answer with, so it is UNSUPPORTED, as PX4 answers without it
         self._ack(cmd, ok, addr, why)
 
     on_arm: Callable[[], None] | None = None
+    defer_prearm = False          # the loop sets it in lockstep
+    prearm_pending = False
 
-    # mission protocol (upload: MISSION_COUNT -> REQUEST_INT* -> ITEM_INT* -> ACK)
+    def check_deferred_prearm(self, state: dict) -> None:
+        """The first sample after an arming accepted before it: disarm if it fails the checks."""
+        self.prearm_pending = False
+        ok, why = safety.prearm(state)
+        if not ok and self.modes.s.armed:
+            self.modes.arm(False, np.asarray(state["p"]))
+            self.statustext(why, d.MAV_SEVERITY_CRITICAL)
+
+    # mission protocol: autopilot/mission.py
     def _on_mission_count(self, m, addr) -> None:
-        if m.mission_type != d.MAV_MISSION_TYPE_MISSION:
-            self._reply([d.MAVLink_mission_ack_message(m.get_srcSystem(), m.get_srcComponent(),
-                                                       d.MAV_MISSION_UNSUPPORTED, m.mission_type)], addr)
-            return
-        self._upload = {"n": m.count, "items": [], "peer": (m.get_srcSystem(), m.get_srcComponent())}
-        if m.count == 0:
-            self.modes.s.mission = []
-            self._reply([d.MAVLink_mission_ack_message(*self._upload["peer"], d.MAV_MISSION_ACCEPTED, 0)], addr)
-            self._upload = None
-            return
-        self._reply([d.MAVLink_mission_request_int_message(*self._upload["peer"], 0, 0)], addr)
+        self.missions.on_count(m, addr)
 
     def _on_mission_item_int(self, m, addr) -> None:
-        up = self._upload
-        if up is None or m.seq != len(up["items"]):
-            return
-        if m.frame not in (d.MAV_FRAME_LOCAL_NED, d.MAV_FRAME_MISSION):
-            self._reply([d.MAVLink_mission_ack_message(*up["peer"], d.MAV_MISSION_UNSUPPORTED_FRAME, 0)], addr)
-            self._upload = None
-            return
-        up["items"].append(Item(m.command, (m.param1, m.param2, m.param3, m.param4),
-                                m.x * 1e-4, m.y * 1e-4, m.z))
-        if len(up["items"]) < up["n"]:
-            self._reply([d.MAVLink_mission_request_int_message(*up["peer"], len(up["items"]), 0)], addr)
-        else:
-            self.modes.s.mission = up["items"]
-            self._reply([d.MAVLink_mission_ack_message(*up["peer"], d.MAV_MISSION_ACCEPTED, 0)], addr)
-            self._upload = None
+        self.missions.on_item_int(m, addr)
 
     def _on_mission_request_list(self, m, addr) -> None:
-        self._reply([d.MAVLink_mission_count_message(m.get_srcSystem(), m.get_srcComponent(),
-                                                     len(self.modes.s.mission), 0)], addr)
+        self.missions.on_request_list(m, addr)
 
     def _on_mission_request_int(self, m, addr) -> None:
-        items = self.modes.s.mission
-        if 0 <= m.seq < len(items):
-            it = items[m.seq]
-            self._reply([d.MAVLink_mission_item_int_message(
-                m.get_srcSystem(), m.get_srcComponent(), m.seq, d.MAV_FRAME_LOCAL_NED, it.command,
-                int(m.seq == self.modes.s.current), 1, *it.params, int(round(it.x * 1e4)),
-                int(round(it.y * 1e4)), it.z, 0)], addr)
+        self.missions.on_request_int(m, addr)
+
+    def _on_mission_request(self, m, addr) -> None:        # the float protocol: answered in INT
+        self.missions.on_request_int(m, addr)
 
     def _on_mission_clear_all(self, m, addr) -> None:
-        self.modes.s.mission = []
-        self._reply([d.MAVLink_mission_ack_message(m.get_srcSystem(), m.get_srcComponent(),
-                                                   d.MAV_MISSION_ACCEPTED, 0)], addr)
+        self.missions.on_clear_all(m, addr)
+
+    def _on_mission_set_current(self, m, addr) -> None:
+        self.missions.on_set_current(m, addr)
 
     # parameter protocol
     def _param_value(self, i: int):
@@ -337,12 +381,3 @@ class ParamTable:
             return True, ""
         except KeyError:
             return False, f"no parameter {name}"
-
-
-def euler_frd(q_flu_world) -> tuple[float, float, float]:
-    """Roll, pitch, yaw (NED/FRD convention, as ATTITUDE wants) from a z-up/FLU quaternion."""
-    w, x, y, z = flip_q(q_flu_world)
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw

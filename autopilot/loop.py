@@ -59,6 +59,7 @@ class Autopilot:
         self.params = ParamTable(sorted(REGISTRY), lambda: self.controller, self._switch_variant)
         self.gcs = GcsLink(ports, self.modes, self.params)
         self.gcs.on_arm = self._on_arm
+        self.gcs.defer_prearm = self.lockstep
         self.session = bus.open_session(ports, "autopilot")
         self.pub = bus.Publisher(self.session, ports.instance, "autopilot")
         self.t = 0.0
@@ -82,6 +83,7 @@ class Autopilot:
         """The simulation was reset: forget the flight (disarmed, no mission, new controller state)."""
         self.modes = Modes()
         self.gcs.modes = self.modes
+        self.gcs.state = {}                          # the last episode's estimate is not this one's
         self.controller.reset()
         self.t, self.t_us_last = 0.0, -1
         self._answers.clear()
@@ -110,6 +112,8 @@ class Autopilot:
         R = s.R if type(s) is Sample else quat_to_matrix(s.q)   # the HIL decoder's, same numbers
         est = Estimate(t, s.p, s.v, s.q, s.w, R)
         switches = _SWITCHES[s.switches & 15]
+        if self.gcs.prearm_pending:
+            self.gcs.check_deferred_prearm({"p": s.p, "v": s.v, "q": s.q, "w": s.w})
         modes = self.modes
         ref = modes.update(t, s.p, s.v, s.switches)
         armed = modes.s.armed
@@ -128,7 +132,8 @@ class Autopilot:
             del answers[next(iter(answers))]         # the oldest (insertion order)
         self.cycle_hist["contact" if s.switches else "flight"][min(int(cyc), CYCLE_HIST_US - 1)] += 1
         self.cycles += 1
-        self.gcs.state = {"t": t, "p": s.p, "v": s.v, "q": s.q, "w": s.w}
+        self.gcs.state = {"t": t, "p": s.p, "v": s.v, "q": s.q, "w": s.w, "accel": s.accel,
+                          "gyro": s.gyro, "thrust": thrust, "u": u, "armed": armed}
         self.gcs.stream(t)
         self.pub.put("autopilot/status", t, {
             "armed": armed, "mode": modes.s.mode, "controller": self.controller.name,

@@ -1,10 +1,11 @@
 """Arming, flight modes and the mission executor: they turn commands into the controller's
 `Reference`, one cycle at a time, in simulation time (so lockstep flights are deterministic).
 
-Modes (HEARTBEAT custom_mode uses PX4's encoding, main << 16 | sub << 24, so ground stations
-name them): MANUAL-less multicopter set: POSCTL (hold), AUTO.TAKEOFF, AUTO.LOITER, AUTO.MISSION,
-AUTO.LAND. Mission items (local NED, MISSION_ITEM_INT): NAV_TAKEOFF, NAV_WAYPOINT,
-DO_CHANGE_SPEED (descent speed), NAV_LAND, and the dialect's NAV_INCLINE_LAND.
+Modes are PX4's (autopilot/px4.py encodes them): POSCTL (hold), AUTO.TAKEOFF, AUTO.LOITER
+(hold, or a DO_REPOSITION's target), AUTO.MISSION, AUTO.LAND, AUTO.RTL (climb, return above home
+or the nearest rally point, land). Mission items (converted to local NED by autopilot/mission.py):
+NAV_TAKEOFF, NAV_WAYPOINT, DO_CHANGE_SPEED (descent speed), NAV_LAND, NAV_RETURN_TO_LAUNCH, and
+the dialect's NAV_INCLINE_LAND.
 """
 from __future__ import annotations
 
@@ -16,10 +17,11 @@ import numpy as np
 from landing_contract.hil import flip
 from landing_contract.mavlink import incline_landing as d
 
+from . import px4
 from .control.base import Reference
 
-PX4_MAIN = {"POSCTL": 3, "AUTO": 4}
-PX4_SUB = {"TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "LAND": 6}
+TAKEOFF_ALT = 2.5           # [m] above home: PX4's MIS_TAKEOFF_ALT default
+RTL_ALT = 5.0               # [m] above home: the return's minimum altitude (PX4's RTL_RETURN_ALT is 60)
 
 CRUISE_SPEED = 2.0          # [m/s] waypoint speed
 CLIMB_SPEED = 1.5           # [m/s]
@@ -56,6 +58,8 @@ class Item:
     x: float                  # local NED [m]
     y: float
     z: float
+    frame: int = d.MAV_FRAME_LOCAL_NED    # the frame it came in, and its x, y, z as they came
+    wire: tuple | None = None             # (so a download gives back what was uploaded)
 
     @property
     def p_world(self) -> np.ndarray:
@@ -65,7 +69,7 @@ class Item:
 @dataclass
 class FlightState:
     armed: bool = False
-    mode: str = "POSCTL"                    # POSCTL | AUTO.TAKEOFF | AUTO.LOITER | AUTO.MISSION | AUTO.LAND
+    mode: str = "POSCTL"                    # one of px4.FLOWN
     landed_state: int = d.MAV_LANDED_STATE_ON_GROUND
     mission: list = field(default_factory=list)
     current: int = 0
@@ -86,6 +90,8 @@ class Modes:
         self._hold_s = 0.0
         self._hold_until = 0.0
         self.home = np.zeros(3)
+        self.rally: list[np.ndarray] = []                  # rally points (world), for AUTO.RTL
+        self.landing = ""                                  # "" | "land" (NAV_LAND, RTL) | "incline"
 
     # -- commands (from the GCS link) ---------------------------------------------------------
     def arm(self, on: bool, p: np.ndarray) -> tuple[bool, str]:
@@ -100,6 +106,7 @@ class Modes:
             return True, ""
         self.s.armed = False
         self.s.mode = "POSCTL"
+        self._phase = ""
         return True, ""
 
     def takeoff(self, p: np.ndarray, altitude: float) -> tuple[bool, str]:
@@ -108,11 +115,37 @@ class Modes:
         self._target = np.array([p[0], p[1], self.home[2] + altitude])
         self._phase = "takeoff"
         self.s.mode = "AUTO.TAKEOFF"
+        self.landing = ""
+        return True, ""
+
+    def reposition(self, target: np.ndarray) -> tuple[bool, str]:
+        """DO_REPOSITION: fly to `target` (world) and hold there (AUTO.LOITER)."""
+        if not self.s.armed or self.s.landed_state == d.MAV_LANDED_STATE_ON_GROUND:
+            return False, "take off before repositioning"
+        self._target = np.asarray(target, dtype=float).copy()
+        self._phase = "reposition"
+        self.s.mode = "AUTO.LOITER"
+        return True, ""
+
+    def rtl(self, p: np.ndarray) -> tuple[bool, str]:
+        """AUTO.RTL: climb to RTL_ALT above home (or stay higher), fly above home or the nearest
+        rally point, land there."""
+        if not self.s.armed:
+            return False, "not armed"
+        if self.s.landed_state == d.MAV_LANDED_STATE_ON_GROUND:
+            return False, "landed: nothing to return from"
+        goal = min([self.home, *self.rally], key=lambda q: float(np.linalg.norm((q - p)[:2])))
+        z = max(float(p[2]), float(self.home[2]) + RTL_ALT)
+        self._rtl = [np.array([p[0], p[1], z]), np.array([goal[0], goal[1], z])]
+        self._phase = "rtl_climb"
+        self.s.mode = "AUTO.RTL"
         return True, ""
 
     def land(self, p: np.ndarray) -> tuple[bool, str]:
         if not self.s.armed:
             return False, "not armed"
+        if self.s.landed_state == d.MAV_LANDED_STATE_ON_GROUND and self._phase in ("", "touchdown"):
+            return False, "already landed"
         self._start_landing(p, np.array([0.0, 0.0, -1.0]), self.descent_speed, gate=None)
         self.s.mode = "AUTO.LAND"
         return True, ""
@@ -133,7 +166,11 @@ class Modes:
             return True, ""
         if name == "AUTO.LAND":
             return self.land(p)
-        return False, f"mode {name} is not supported"
+        if name == "AUTO.TAKEOFF":
+            return self.takeoff(p, TAKEOFF_ALT)
+        if name == "AUTO.RTL":
+            return self.rtl(p)
+        return False, f"mode {name} is not flown here"
 
     def start_mission(self, first: int) -> tuple[bool, str]:
         if not self.s.mission:
@@ -152,6 +189,7 @@ class Modes:
         self._approach = _approach(direction / np.linalg.norm(direction), speed, p)
         self._phase = "descend"
         self.s.landed_state = d.MAV_LANDED_STATE_LANDING
+        self.landing = "land"
 
     def _start_incline_land(self, item: Item) -> None:
         speed = float(item.params[0])
@@ -164,6 +202,7 @@ class Modes:
         self._target = touchdown - direction * standoff
         self._approach = _approach(direction, speed, self._target)
         self._phase = "to_gate"
+        self.landing = "incline"
 
     def _goto(self, p: np.ndarray, target: np.ndarray, v: np.ndarray, speed: float, dt: float) -> bool:
         """Move the reference towards target; True when the vehicle is there.
@@ -238,6 +277,14 @@ class Modes:
             self._goto(p, self._target, v, CRUISE_SPEED, dt)
             if t >= self._hold_until:
                 self._item_done("waypoint")
+        elif ph == "reposition":
+            self._goto(p, self._target, v, CRUISE_SPEED, dt)
+        elif ph == "rtl_climb":
+            if self._goto(p, self._rtl[0], v, CLIMB_SPEED, dt):
+                self._phase = "rtl_return"
+        elif ph == "rtl_return":
+            if self._goto(p, self._rtl[1], v, CRUISE_SPEED, dt):
+                self._start_landing(self.ref.p, np.array([0.0, 0.0, -1.0]), self.descent_speed, None)
         elif ph == "to_gate":
             if self._goto(p, self._target, v, CRUISE_SPEED, dt):
                 self._phase = "descend"
@@ -324,7 +371,10 @@ class Modes:
                 self._phase = "takeoff"
                 return
             if it.command == d.MAV_CMD_NAV_WAYPOINT:
-                self._target = it.p_world
+                target = it.p_world
+                here = ~np.isfinite(target)               # a global item at 0/0: where it is
+                target[here] = self.ref.p[here]
+                self._target = target
                 self._hold_s = max(float(it.params[0]), 0.0)
                 self._phase = "waypoint"
                 return
@@ -340,26 +390,19 @@ class Modes:
             if it.command == d.MAV_CMD_NAV_INCLINE_LAND:
                 self._start_incline_land(it)
                 return
+            if it.command == d.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+                self.rtl(p)
+                return
             s.events.append(("reached", s.current))     # unsupported items are skipped
             s.current += 1
         self._phase = "hold"
 
     def custom_mode(self) -> int:
-        main, _, sub = self.s.mode.partition(".")
-        return (PX4_MAIN.get(main, 3) << 16) | (PX4_SUB.get(sub, 0) << 24)
+        return px4.encode(self.s.mode)
 
 
 def mode_from_custom(custom_mode: int) -> str | None:
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
-    for mname, mv in PX4_MAIN.items():
-        if mv == main:
-            if mname == "POSCTL":
-                return "POSCTL"
-            for sname, sv in PX4_SUB.items():
-                if sv == sub:
-                    return f"AUTO.{sname}"
-    return None
+    return px4.decode_custom(custom_mode)
 
 
 def yaw_of(R: np.ndarray) -> float:

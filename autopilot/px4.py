@@ -1,0 +1,57 @@
+"""How the autopilot presents itself as PX4: its custom-mode encoding, the modes it flies, the
+AUTOPILOT_VERSION it reports.
+
+PX4's custom_mode (px4_custom_mode.h) is main_mode << 16 | sub_mode << 24; DO_SET_MODE carries
+the same two numbers as param2 (main) and param3 (sub), SET_MODE the packed word. QGC, MAVSDK
+and MAVProxy pick PX4's mode names from HEARTBEAT.autopilot = MAV_AUTOPILOT_PX4.
+"""
+from __future__ import annotations
+
+from landing_contract.mavlink import incline_landing as d
+
+MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6,
+        "STABILIZED": 7}
+AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
+
+#: the modes this autopilot flies (a multicopter without RC: no MANUAL, ALTCTL, ACRO,
+#: STABILIZED; no OFFBOARD, as SET_POSITION_TARGET_LOCAL_NED is not served)
+FLOWN = ("POSCTL", "AUTO.TAKEOFF", "AUTO.LOITER", "AUTO.MISSION", "AUTO.LAND", "AUTO.RTL")
+
+#: what the link serves, and nothing it does not (no SET_ATTITUDE_TARGET, no SET_POSITION_TARGET_*,
+#: no FTP, no fence: fence uploads are refused)
+CAPABILITIES = (d.MAV_PROTOCOL_CAPABILITY_MISSION_INT | d.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | d.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | d.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | d.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
+
+FLIGHT_SW = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF    # PX4 1.15.0, release (FIRMWARE_VERSION_TYPE 255)
+VENDOR_ID, PRODUCT_ID = 0, 0
+UID = 0x494E434C494E45         # "INCLINE": this stack's board id
+
+
+def encode(name: str) -> int:
+    """'AUTO.LOITER' -> PX4 custom_mode."""
+    main, _, sub = name.partition(".")
+    return (MAIN[main] << 16) | ((AUTO_SUB[sub] if sub else 0) << 24)
+
+
+def decode(main: int, sub: int) -> str | None:
+    """PX4 main and sub mode -> name, or None if there is no such PX4 mode. POSCTL's sub modes
+    (orbit, slow) are POSCTL; AUTO without a known sub mode is no mode."""
+    names = {v: k for k, v in MAIN.items()}
+    name = names.get(int(main))
+    if name is None:
+        return None
+    if name != "AUTO":
+        return name
+    subs = {v: k for k, v in AUTO_SUB.items()}
+    return f"AUTO.{subs[int(sub)]}" if int(sub) in subs else None
+
+
+def decode_custom(custom_mode: int) -> str | None:
+    return decode((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+
+
+def autopilot_version() -> d.MAVLink_autopilot_version_message:
+    return d.MAVLink_autopilot_version_message(
+        CAPABILITIES, FLIGHT_SW, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, VENDOR_ID, PRODUCT_ID, UID,
+        [0] * 18)
