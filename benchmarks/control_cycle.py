@@ -140,6 +140,7 @@ class _Link:
 
 class _Gcs:
     state: dict = {}
+    prearm_pending = False
 
     def stream(self, t: float) -> None:
         pass
