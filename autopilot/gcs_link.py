@@ -266,6 +266,9 @@ class GcsLink:
         # MAV_CMD_REQUEST_PROTOCOL_VERSION: the dialect (pymavlink's common.xml) has no
         # PROTOCOL_VERSION message to answer with, so it is UNSUPPORTED, as PX4 answers without it
         self._ack(cmd, ok, addr, why)
+        if ok and cmd in (d.MAV_CMD_COMPONENT_ARM_DISARM, d.MAV_CMD_DO_SET_MODE, d.MAV_CMD_NAV_TAKEOFF,
+                          d.MAV_CMD_NAV_LAND, d.MAV_CMD_NAV_RETURN_TO_LAUNCH, d.MAV_CMD_MISSION_START):
+            self.send([self.heartbeat()])       # the new state at once, not at the next 1 Hz beat
 
     on_arm: Callable[[], None] | None = None
     defer_prearm = False          # the loop sets it in lockstep
