@@ -148,6 +148,20 @@ def show_report(a) -> int:
     return 0
 
 
+def export_tlog(a) -> int:
+    from .tlog import export_tlog as export
+    try:
+        out, n = export(a.log, a.output)
+    except FileNotFoundError:
+        print(f"gcs: no such log {a.log}", file=sys.stderr)
+        return 2
+    except (KeyError, ValueError) as e:
+        print(f"gcs: {a.log} is not a flight log this tool can read ({e})", file=sys.stderr)
+        return 2
+    print(f"gcs: {n} MAVLink frames in {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="gcs", description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -176,8 +190,12 @@ def main(argv: list[str] | None = None) -> int:
     rp.add_argument("db")
     rp.add_argument("--svg", metavar="FILE", help="also draw its cumulative-penalty heatmaps "
                     "(incline x impact speed, a panel per controller) into FILE")
+    tl = sub.add_parser("export-tlog", help="write a log's GCS-link MAVLink frames as a .tlog (MAVProxy, MAVExplorer)")
+    tl.add_argument("log")
+    tl.add_argument("-o", "--output", help="the .tlog to write (default: the log's name, .tlog)")
     a = ap.parse_args(argv)
-    return {"land": land, "score": score, "campaign": campaign, "report": show_report}[a.cmd](a)
+    return {"land": land, "score": score, "campaign": campaign, "report": show_report,
+            "export-tlog": export_tlog}[a.cmd](a)
 
 
 if __name__ == "__main__":

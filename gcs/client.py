@@ -1,5 +1,5 @@
 """A ground station's MAVLink client: heartbeat, commands with acknowledgement, mission upload,
-parameters. Every received frame can be handed to the recorder.
+parameters. Every frame received and sent can be handed to the recorder.
 """
 from __future__ import annotations
 
@@ -18,10 +18,11 @@ class LinkError(RuntimeError):
 
 
 class GroundStation:
-    def __init__(self, ports: Ports, on_frame: Callable[[bytes], None] | None = None):
+    def __init__(self, ports: Ports, on_frame: Callable[[bytes], None] | None = None,
+                 on_sent: Callable[[bytes], None] | None = None):
         self.link = MavUdp.bind(ports.gcs, GCS_SYSTEM, GCS_COMPONENT, what="ground-station end of the GCS link")
         self.autopilot = local(ports.autopilot_gcs)
-        self.on_frame = on_frame
+        self.on_frame, self.on_sent = on_frame, on_sent
         self.last_heartbeat = 0.0
         self.heartbeat = None
         self.latest: dict[str, object] = {}
@@ -52,7 +53,9 @@ class GroundStation:
         return got
 
     def send(self, msg) -> None:
-        self.link.send([msg], self.autopilot)
+        data = self.link.send([msg], self.autopilot)
+        if self.on_sent is not None:
+            self.on_sent(data)
 
     def wait_heartbeat(self, timeout: float, check: Callable[[], None] = lambda: None) -> None:
         end = time.monotonic() + timeout

@@ -164,7 +164,8 @@ class Flight:
                 self._query("pause")
             reply = self._query("reset", sc)
             world, self.episode = reply["world"], reply["episode"]
-            self.gs = GroundStation(self.ports, on_frame=self.rec.mavlink_frame)
+            self.gs = GroundStation(self.ports, on_frame=self.rec.mavlink_frame,
+                                    on_sent=self.rec.mavlink_sent)
             self.gs.wait_heartbeat(STARTUP_TIMEOUT_S, self._check_alive)
             self._configure_controller()
             af = Airframe().with_overrides(**sc["plant"]["airframe"])

@@ -1,7 +1,12 @@
 """The recorder: one MCAP file per flight, from the telemetry bus and the GCS link.
 
 A channel per bus key (topic ``/sitl/<N>/<key>``, JSON with the JSON schema declared in
-`landing_contract.bus`), a channel of raw MAVLink frames from the GCS link, and metadata records:
+`landing_contract.bus`), the GCS link's MAVLink frames both ways (``mavlink/gcs``: JSON with
+each frame's decoded fields and its raw bytes, so Foxglove shows it and `gcs export-tlog`
+rebuilds a .tlog), Foxglove's well-known schemas in protobuf with the Foxglove SDK's schema
+definitions (``scene`` SceneUpdate, ``vehicle/tf`` FrameTransform, ``log`` Log of STATUSTEXT and
+episode events, ``gps`` LocationFix of the simulated fix; gcs/foxglove_scene.py), and metadata
+records:
 ``flight`` (scenario, seed, software version, outcome, score) and ``integrity`` (samples per
 key, sequence gaps, whether every publisher's end-of-stream arrived). Message log times are
 simulation time, so Foxglove and replays see the flight's own clock. The file is always
@@ -9,7 +14,9 @@ finished, also on errors and Ctrl-C, so a log that was being written is never lo
 """
 from __future__ import annotations
 
+import base64
 import json
+import math
 import threading
 import time
 from pathlib import Path
@@ -17,10 +24,42 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 from landing_contract import bus
+from landing_contract.airframe import Airframe
+from landing_contract.mavlink import incline_landing as dialect
+
+from . import foxglove_scene as fox
 from landing_contract.host import host_info
 from landing_contract.ports import Ports
 
 LIBRARY = "incline-sitl recorder"
+MAVLINK_TOPIC = "mavlink/gcs"
+MAVLINK_SCHEMA = {
+    "title": "sitl.MavlinkFrame", "type": "object",
+    "description": "one MAVLink 2 frame on the GCS link, as received or sent by this ground station",
+    "properties": {
+        "t": {"type": "number", "description": "simulation time when it passed [s]"},
+        "wall_us": {"type": "integer", "description": "wall time, Unix epoch [us] (the .tlog's stamp)"},
+        "direction": {"type": "string", "enum": ["from_autopilot", "to_autopilot"]},
+        "name": {"type": "string"}, "msgid": {"type": "integer"},
+        "sysid": {"type": "integer"}, "compid": {"type": "integer"},
+        "fields": {"type": "object", "description": "the decoded fields (non-finite numbers as null)"},
+        "frame": {"type": "string", "contentEncoding": "base64", "description": "the raw frame"},
+    },
+    "required": ["t", "wall_us", "direction", "name", "msgid", "frame"],
+}
+
+
+def _finite(x):
+    """JSON has no NaN: non-finite numbers as null, bytes as hex, recursively."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, (bytes, bytearray)):
+        return bytes(x).hex()
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
 
 
 def version() -> str:
@@ -72,10 +111,19 @@ class Recorder:
         self.host = host_info()          # here, not at close: a dead stack's stop stays quick
         self._event_cv = threading.Condition(self._lock)
         self.closed = False
+        sid = self.w.register_schema(name=MAVLINK_SCHEMA["title"], encoding="jsonschema",
+                                     data=json.dumps(MAVLINK_SCHEMA).encode())
         self._mav_channel = self.w.register_channel(
-            topic=f"/sitl/{ports.instance}/mavlink/gcs", message_encoding="mavlink2", schema_id=0,
-            metadata={"description": "raw MAVLink 2 frames received on the GCS link"})
+            topic=f"/sitl/{ports.instance}/{MAVLINK_TOPIC}", message_encoding="json", schema_id=sid,
+            metadata={"description": "the GCS link's MAVLink 2 frames, both directions"})
         self._mav_seq = 0
+        self._mav_parser = {d: dialect.MAVLink(None) for d in ("from_autopilot", "to_autopilot")}
+        for parser in self._mav_parser.values():
+            parser.robust_parsing = True
+        self._fox: dict[str, tuple[int, int]] = {}       # suffix -> (channel, sequence)
+        self._world: dict | None = None
+        self._airframe = Airframe()
+        self._next_scene = 0.0
         self.own_session = session is None
         self.session = session or bus.open_session(ports, "recorder")
         self._sub = bus.subscribe_all(self.session, ports.instance, self._on_sample)
@@ -100,6 +148,19 @@ class Recorder:
             self._channels[suffix] = ch
         return ch
 
+    def _fox_write(self, suffix: str, t: float, msg) -> None:
+        """A Foxglove well-known message (protobuf, the SDK's schema); under the lock."""
+        ch = self._fox.get(suffix)
+        if ch is None:
+            sc = fox.CHANNELS[suffix]().get_schema()
+            sid = self.w.register_schema(name=sc.name, encoding=sc.encoding, data=bytes(sc.data))
+            ch = (self.w.register_channel(topic=f"/sitl/{self.ports.instance}/{suffix}",
+                                          message_encoding="protobuf", schema_id=sid), 0)
+        ch = self._fox[suffix] = (ch[0], ch[1] + 1)
+        ns = int(round(t * 1e9))
+        self.w.add_message(ch[0], log_time=ns, publish_time=ns, data=bytes(msg.encode()),
+                           sequence=ch[1] & 0xFFFFFFFF)
+
     def _on_sample(self, suffix: str, payload: bytes) -> None:
         if suffix.startswith("control/"):
             return
@@ -122,22 +183,74 @@ class Recorder:
             self.count[suffix] = self.count.get(suffix, 0) + 1
             self.t_latest = t
             ns = int(round(t * 1e9))
-            self.w.add_message(self._channel(suffix), log_time=ns, publish_time=ns, data=payload,
-                               sequence=seq & 0xFFFFFFFF)
+            if suffix == "vehicle/tf":                   # Foxglove's FrameTransform, protobuf
+                self._fox_write(suffix, t, fox.frame_transform(sample))
+            else:
+                self.w.add_message(self._channel(suffix), log_time=ns, publish_time=ns, data=payload,
+                                   sequence=seq & 0xFFFFFFFF)
+            if suffix == "vehicle/truth" and self._world is not None and t >= self._next_scene:
+                self._next_scene = t + fox.SCENE_PERIOD_S
+                self._fox_write("scene", t, fox.contact_scene(sample, self._world, self._airframe))
+            elif suffix == "vehicle/episode":
+                self._on_episode(t, sample)
             if suffix.endswith("/eos"):
                 self.eos[suffix.split("/")[0]] = sample["last_seq"]
             if suffix == "vehicle/episode":
                 self.events.append(sample)
                 self._event_cv.notify_all()
 
-    def mavlink_frame(self, raw: bytes) -> None:
+    def _on_episode(self, t: float, sample: dict) -> None:
+        """Scene of a new episode (world and vehicle), and every event as a Log entry."""
+        if sample.get("event") == "start":
+            info = sample.get("info", {})
+            self._world = info.get("world")
+            try:
+                over = info.get("scenario", {}).get("plant", {}).get("airframe", {})
+                self._airframe = Airframe().with_overrides(**over)
+            except (TypeError, ValueError, AttributeError):
+                self._airframe = Airframe()
+            self._next_scene = 0.0
+            if self._world is not None:
+                self._fox_write("scene", t, fox.world_scene(self._world, t))
+            self._fox_write("scene", t, fox.vehicle_scene(self._airframe, t))
+        self._fox_write("log", t, fox.episode_log(sample))
+
+    def mavlink_frame(self, raw: bytes, direction: str = "from_autopilot") -> None:
+        """A frame that passed on the GCS link (received, or sent with `mavlink_sent`)."""
+        try:
+            msgs = self._mav_parser[direction].parse_buffer(raw) or []
+        except Exception:                         # a hostile frame is logged raw, undecoded
+            msgs = []
+        m = next((x for x in msgs if x.get_type() != "BAD_DATA"), None)
         with self._lock:
             if self.closed:
                 return
-            ns = int(round(self.t_latest * 1e9))
+            t = self.t_latest
+            ns = int(round(t * 1e9))
             self._mav_seq += 1
-            self.w.add_message(self._mav_channel, log_time=ns, publish_time=ns, data=raw,
-                               sequence=self._mav_seq & 0xFFFFFFFF)
+            fields = {}
+            if m is not None:
+                fields = m.to_dict()
+                fields.pop("mavpackettype", None)
+            rec = {"t": t, "wall_us": int(time.time() * 1e6), "direction": direction,
+                   "name": m.get_type() if m is not None else "UNDECODED",
+                   "msgid": m.get_msgId() if m is not None else -1,
+                   "sysid": m.get_srcSystem() if m is not None else 0,
+                   "compid": m.get_srcComponent() if m is not None else 0,
+                   "fields": _finite(fields), "frame": base64.b64encode(raw).decode()}
+            self.w.add_message(self._mav_channel, log_time=ns, publish_time=ns,
+                               data=json.dumps(rec).encode(), sequence=self._mav_seq & 0xFFFFFFFF)
+            if m is None or direction != "from_autopilot":
+                return
+            kind = m.get_type()
+            if kind == "STATUSTEXT":
+                self._fox_write("log", t, fox.statustext_log(t, m.severity, m.text))
+            elif kind == "GPS_RAW_INT" and m.fix_type >= 2:
+                self._fox_write("gps", t, fox.location_fix(t, m))
+
+    def mavlink_sent(self, data: bytes) -> None:
+        """What this ground station sent (one datagram: one or more frames)."""
+        self.mavlink_frame(data, "to_autopilot")
 
     def wait_event(self, event: str, timeout: float, episode: int | None = None) -> dict | None:
         end = time.monotonic() + timeout
