@@ -192,8 +192,8 @@ class GcsLink:
             arm = p[0] > 0.5
             if arm and not modes.s.armed:
                 if not self.state and self.defer_prearm:
-                    # a paused lockstep world before its first sample: armed now, checked on
-                    # that sample before the controller runs (check_deferred_prearm)
+                    # a paused world before its first sample (lockstep, or just reset): armed
+                    # now, checked on that sample before the controller runs
                     ok, why = True, ""
                     self.prearm_pending = True
                 else:
@@ -271,7 +271,7 @@ class GcsLink:
             self.send([self.heartbeat()])       # the new state at once, not at the next 1 Hz beat
 
     on_arm: Callable[[], None] | None = None
-    defer_prearm = False          # the loop sets it in lockstep
+    defer_prearm = False          # the loop sets it in lockstep and after a reset
     prearm_pending = False
 
     def check_deferred_prearm(self, state: dict) -> None:

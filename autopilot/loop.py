@@ -84,6 +84,7 @@ class Autopilot:
         self.modes = Modes()
         self.gcs.modes = self.modes
         self.gcs.state = {}                          # the last episode's estimate is not this one's
+        self.gcs.defer_prearm = True                 # a reset world is paused till its first sample
         self.controller.reset()
         self.t, self.t_us_last = 0.0, -1
         self._answers.clear()

@@ -105,6 +105,7 @@ class Flight:
         self.stack = None
         self.rec: Recorder | None = None
         self.gs: GroundStation | None = None
+        self.clock = "lockstep"              # the stack's, as the vehicle reports it
 
     def say(self, msg: str) -> None:
         if self.verbose:
@@ -157,11 +158,14 @@ class Flight:
                 from sitl.stack import Stack
                 self.stack = Stack(self.instance, "lockstep", sc["controller"]["variant"], paused=True, quiet=True)
                 self.stack.start()
-            self.rec = Recorder(self.ports, self.log_path)
+            # the log starts with the flight's episode (a running stack's idling is not in it)
+            self.rec = Recorder(self.ports, self.log_path, gated=True)
             self.log_path = self.rec.path     # taken meanwhile by another flight: the next name
-            self._wait_bus()
+            state = self._wait_bus()
+            self.clock = state.get("clock", "lockstep")
             if self.connect:
                 self._query("pause")
+            self.rec.expect_episode(after=int(state.get("episode", -1)))
             reply = self._query("reset", sc)
             world, self.episode = reply["world"], reply["episode"]
             self.gs = GroundStation(self.ports, on_frame=self.rec.mavlink_frame,
@@ -267,7 +271,7 @@ class Flight:
             self.gs = None
         if self.rec is not None:
             self.rec.close({"scenario": sc, "seed": str(sc["seed"]), "instance": str(self.instance),
-                            "clock": "realtime" if self.connect else "lockstep", **extra})
+                            "clock": self.clock, **extra})
 
     def _abort(self, e: BaseException) -> None:
         try:

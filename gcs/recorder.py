@@ -95,7 +95,8 @@ def open_new(path: Path):
 
 
 class Recorder:
-    def __init__(self, ports: Ports, path: Path, session=None):
+    def __init__(self, ports: Ports, path: Path, session=None, gated: bool = False):
+        """gated: record from the next episode's start on (expect_episode, from the first sample)."""
         self.ports = ports
         self._f, self.path = open_new(Path(path))
         self.w = Writer(self._f, compression=CompressionType.ZSTD)
@@ -124,6 +125,9 @@ class Recorder:
         self._world: dict | None = None
         self._airframe = Airframe()
         self._next_scene = 0.0
+        self._gate: dict[str, int] | None = {} if gated else None     # see expect_episode
+        self._before: dict[str, int] = {}
+        self._gate_after = -1
         self.own_session = session is None
         self.session = session or bus.open_session(ports, "recorder")
         self._sub = bus.subscribe_all(self.session, ports.instance, self._on_sample)
@@ -171,10 +175,30 @@ class Recorder:
                 continue
             self._write(suffix, raw, sample)
 
+    def expect_episode(self, after: int = -1) -> None:
+        """Record nothing until the next episode starts (a reset is coming): a running stack's
+        samples from before it (the vehicle idling since `sitl up`, at its own times) would
+        otherwise sort in among the flight's, and a replay judged a ground contact at t = 3.9 s
+        of the flight's time line a crash. Samples published before the start event but
+        delivered after it are dropped by their sequence numbers. `after`: the episode running
+        now; only a later one's start opens the gate."""
+        with self._lock:
+            self._gate = {} if self._gate is None else self._gate
+            self._gate_after = after
+
     def _write(self, suffix: str, payload: bytes, sample: dict) -> None:
         t, seq = float(sample.get("t", 0.0)), int(sample.get("seq", 0))
         with self._lock:
             if self.closed:
+                return
+            if self._gate is not None:
+                if (suffix == "vehicle/episode" and sample.get("event") == "start"
+                        and int(sample.get("episode", 0)) > self._gate_after):
+                    self._before, self._gate = self._gate, None
+                else:
+                    self._gate[suffix] = max(self._gate.get(suffix, -1), seq)
+                    return
+            elif seq <= self._before.get(suffix, -1):
                 return
             last = self.last_seq.get(suffix, seq - 1)      # a stream may be joined mid-way
             if seq > last + 1:

@@ -98,6 +98,8 @@ class Vehicle:
 
     # -- episode ------------------------------------------------------------------------------
     def reset(self, scenario: dict) -> None:
+        if getattr(self, "pub", None) is not None:
+            self.pub.flush()        # the last episode's batched samples go out before its start
         if getattr(self, "model", None) is not None:
             self.model.close()
         self.scenario = scenario

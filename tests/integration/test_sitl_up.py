@@ -9,6 +9,7 @@ import time
 import pytest
 
 from gcs.client import GroundStation, LinkError
+from gcs.score import read_metadata, score_log
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.ports import Ports
 
@@ -90,7 +91,14 @@ def test_gcs_land_connect_flies_against_the_running_stack(stack, tmp_path):
     assert out.returncode == 0, out.stdout + out.stderr
     assert "flying baseline" in out.stdout
     assert "SUCCESS" in out.stdout and "log " in out.stdout
-    assert list(tmp_path.glob("*.mcap"))
+    [log] = list(tmp_path.glob("*.mcap"))
+    # the real-time flight's log scores as the flight did (it said `failure crash`: the running
+    # stack's idle samples from before the reset were in it) and says its clock
+    flown = float(out.stdout.split("J = ")[1].split()[0].rstrip(")"))
+    s = score_log(log)
+    assert s.outcome.success and s.outcome.reason == "settled"
+    assert round(s.J, 1) == pytest.approx(flown, abs=0.051)
+    assert read_metadata(log)["flight"]["clock"] == "realtime"
 
 
 def test_a_second_stack_on_the_same_instance_gets_one_clear_sentence(stack):
