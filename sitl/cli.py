@@ -19,14 +19,35 @@ def _endpoints(p: Ports) -> str:
     ])
 
 
+def _foxglove(instance: int):
+    """The live Foxglove server (gcs/foxglove_live.py), or None with a one-line warning."""
+    try:
+        from gcs.foxglove_live import LiveServer
+        return LiveServer(instance)
+    except Exception as e:                  # port taken, SDK missing: the stack runs without it
+        print(f"sitl: no live Foxglove server ({e})", file=sys.stderr)
+        return None
+
+
 def up(a) -> int:
     stop_on_interrupt_or_terminate()          # Ctrl-C and `kill` stop the stack cleanly
     stack = Stack(a.instance, a.clock, a.controller, scenario=a.scenario)
     stack.start()
+    live = None if a.no_foxglove else _foxglove(a.instance)
     print(f"sitl: stack {a.instance} up ({a.clock}, controller {a.controller})")
     print(_endpoints(stack.ports))
+    if live is not None:
+        print(f"  Foxglove      {live.url}  (open it in Foxglove; layout: foxglove/incline-sitl.json)")
     print("  stop with Ctrl-C or `sitl down" + (f" --instance {a.instance}`" if a.instance else "`"))
     sys.stdout.flush()
+    try:
+        return _watch(stack)
+    finally:
+        if live is not None:
+            live.close()
+
+
+def _watch(stack: Stack) -> int:
     try:
         while True:
             if not stack.pidfile.exists():             # `sitl down` stopped it
@@ -66,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     u.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     u.add_argument("--controller", default="proposed")
     u.add_argument("--scenario", help="scenario TOML for the world")
+    u.add_argument("--no-foxglove", action="store_true", help="do not serve Foxglove's WebSocket protocol")
     dn = sub.add_parser("down", help="stop a stack started by `sitl up`")
     dn.add_argument("--instance", type=int, default=0)
     sub.add_parser("vehicle", help="run only the vehicle process", add_help=False)

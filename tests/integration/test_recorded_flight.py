@@ -11,6 +11,7 @@ import shutil
 import subprocess
 import sys
 from collections import Counter
+from pathlib import Path
 
 import pytest
 from foxglove import messages as fx
@@ -20,6 +21,7 @@ from mcap.reader import make_reader
 from gcs.cli import scenario_from_args
 from gcs.cli import main as gcs_main
 from gcs.flight import Flight
+from gcs.score import read_metadata
 from landing_contract import geo
 
 pytestmark = pytest.mark.integration
@@ -29,7 +31,7 @@ pytestmark = pytest.mark.integration
 def log(tmp_path_factory):
     d = tmp_path_factory.mktemp("flight")
     a = argparse.Namespace(scenario=None, incline=10.0, friction=None, speed=0.8, approach=None,
-                           controller="baseline", param=None, seed=3)
+                           controller="proposed", param=None, seed=3)
     r = Flight(scenario_from_args(a), log_dir=d, verbose=False).run()
     assert r.outcome.done
     return r.log
@@ -105,3 +107,37 @@ def test_the_gcs_link_both_ways_exports_to_a_tlog_mavlogdump_reads(log, tmp_path
     assert Counter(row["meta"]["type"] for row in rows) == Counter(f["name"] for f in frames)
     acks = [row for row in rows if row["meta"]["type"] == "COMMAND_ACK"]
     assert acks and all(row["data"]["result"] == 0 for row in acks)
+
+
+def resolve(sample, path: str):
+    """`a.b[2]` in a JSON sample, as Foxglove's message paths read it; None if absent."""
+    for part in path.split("."):
+        name, _, idx = part.partition("[")
+        if not isinstance(sample, dict) or name not in sample:
+            return None
+        sample = sample[name]
+        if idx:
+            sample = sample[int(idx.rstrip("]"))]
+    return sample
+
+
+def test_the_shipped_layout_shows_channels_and_fields_the_log_has(log):
+    layout = json.loads((Path(__file__).resolve().parents[2] / "foxglove" / "incline-sitl.json").read_text())
+    instance = read_metadata(log)["flight"]["instance"]
+    samples: dict[str, list] = {}
+    topics = set()
+    for _s, c, m in read(log):
+        topics.add(c.topic)
+        if c.message_encoding == "json" and len(samples.setdefault(c.topic, [])) < 20000:
+            samples[c.topic].append(json.loads(m.data))
+    cfg = layout["configById"]
+    own = lambda t: t.replace("/sitl/0/", f"/sitl/{instance}/")      # noqa: E731
+    assert own(cfg["3D!scene"]["followTf"]) == "vehicle" and own(next(iter(cfg["3D!scene"]["topics"]))) in topics
+    assert own(cfg["RosOut!log"]["topicToRender"]) in topics and own(cfg["map!gps"]["followTopic"]) in topics
+    plotted = [p["value"] for k, v in cfg.items() if k.startswith("Plot!") for p in v["paths"]]
+    assert len(plotted) >= 10
+    for path in plotted:
+        topic, _, field = own(path).partition(".")
+        assert topic in samples, f"{topic} not in the log"
+        values = [resolve(x, field) for x in samples[topic]]
+        assert any(isinstance(v, (int, float)) for v in values), f"{path}: no value in the log"
