@@ -28,20 +28,14 @@ from landing_contract.liveness import PeerClock
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.outcome import Outcome, penalty
 from landing_contract.ports import Ports, free_instance, release_instance
+from landing_contract.plant_match import EFFECT_PARAMS
 from landing_contract.scenario import platform_rise
 
 from .client import GroundStation, LinkError
+from .events import EpisodeEvents
 from .recorder import Recorder, unused_path
 
 STARTUP_TIMEOUT_S = 30.0
-#: controller parameters that model an effect of the plant, and the value that matches a plant
-#: with that effect switched off ([plant.effects]), set unless the scenario sets them itself, as
-#: an airframe's parameters are matched to its vehicle. YAW_JR_COMP's pre-filter cancels the
-#: rotors' spin-up reaction J_r Ω̇ (App. B.2, A12, the `gyroscopic` effect); on a plant without
-#: it the filter is a 0.19 s lag in the yaw loop, and with `gyroscopic` and `flapping` off
-#: `proposed` and `no_nn` yawed through ±150°, tipped over in the air and fell off the platform
-#: (seed 0, 8°, 0.8 m/s)
-EFFECT_PARAMS = {"gyroscopic": {"YAW_JR_COMP": 0.0}}
 # No truth sample (or no HEARTBEAT) for this long while flying: the stack is gone or hung. A
 # process that dies is seen at once (its exit), and each process reports a dead peer itself
 # within 1.5 s (landing_contract.liveness); this is for a stack that hangs without dying, so it
@@ -106,6 +100,7 @@ class Flight:
         self.rec: Recorder | None = None
         self.gs: GroundStation | None = None
         self.clock = "lockstep"              # the stack's, as the vehicle reports it
+        self.events = EpisodeEvents()
 
     def say(self, msg: str) -> None:
         if self.verbose:
@@ -159,7 +154,7 @@ class Flight:
                 self.stack = Stack(self.instance, "lockstep", sc["controller"]["variant"], paused=True, quiet=True)
                 self.stack.start()
             # the log starts with the flight's episode (a running stack's idling is not in it)
-            self.rec = Recorder(self.ports, self.log_path, gated=True)
+            self.rec = Recorder(self.ports, self.log_path, gated=True, on_episode=self.events.feed)
             self.log_path = self.rec.path     # taken meanwhile by another flight: the next name
             state = self._wait_bus()
             self.clock = state.get("clock", "lockstep")
@@ -220,10 +215,10 @@ class Flight:
         while True:
             self._check_alive()
             self.gs.poll(0.05)
-            end = self.rec.latest_event("end", self.episode)
+            end = self.events.latest("end", self.episode)
             if end is not None:
                 return end
-            imp = self.rec.latest_event("impact", self.episode)
+            imp = self.events.latest("impact", self.episode)
             if not announced and imp is not None:
                 self.say(f"gcs: impact at t = {imp['t']:.3f} s, speed "
                          f"{np.linalg.norm(imp['info']['v']):.2f} m/s")

@@ -20,6 +20,7 @@ import math
 import threading
 import time
 from pathlib import Path
+from typing import Callable
 
 from mcap.writer import CompressionType, Writer
 
@@ -95,8 +96,10 @@ def open_new(path: Path):
 
 
 class Recorder:
-    def __init__(self, ports: Ports, path: Path, session=None, gated: bool = False):
-        """gated: record from the next episode's start on (expect_episode, from the first sample)."""
+    def __init__(self, ports: Ports, path: Path, session=None, gated: bool = False,
+                 on_episode: Callable[[dict], None] | None = None):
+        """gated: record from the next episode's start on (expect_episode, from the first sample);
+        on_episode: called with each episode event recorded (gcs/events.py)."""
         self.ports = ports
         self._f, self.path = open_new(Path(path))
         self.w = Writer(self._f, compression=CompressionType.ZSTD)
@@ -108,9 +111,8 @@ class Recorder:
         self.gaps: dict[str, int] = {}
         self.eos: dict[str, dict] = {}
         self.t_latest = 0.0
-        self.events: list[dict] = []
+        self.on_episode = on_episode
         self.host = host_info()          # here, not at close: a dead stack's stop stays quick
-        self._event_cv = threading.Condition(self._lock)
         self.closed = False
         sid = self.w.register_schema(name=MAVLINK_SCHEMA["title"], encoding="jsonschema",
                                      data=json.dumps(MAVLINK_SCHEMA).encode())
@@ -219,9 +221,8 @@ class Recorder:
                 self._on_episode(t, sample)
             if suffix.endswith("/eos"):
                 self.eos[suffix.split("/")[0]] = sample["last_seq"]
-            if suffix == "vehicle/episode":
-                self.events.append(sample)
-                self._event_cv.notify_all()
+            if suffix == "vehicle/episode" and self.on_episode is not None:
+                self.on_episode(sample)
 
     def _on_episode(self, t: float, sample: dict) -> None:
         """Scene of a new episode (world and vehicle), and every event as a Log entry."""
@@ -275,25 +276,6 @@ class Recorder:
     def mavlink_sent(self, data: bytes) -> None:
         """What this ground station sent (one datagram: one or more frames)."""
         self.mavlink_frame(data, "to_autopilot")
-
-    def wait_event(self, event: str, timeout: float, episode: int | None = None) -> dict | None:
-        end = time.monotonic() + timeout
-        with self._lock:
-            while True:
-                for e in self.events:
-                    if e.get("event") == event and episode in (None, e.get("episode")):
-                        return e
-                left = end - time.monotonic()
-                if left <= 0:
-                    return None
-                self._event_cv.wait(left)
-
-    def latest_event(self, event: str, episode: int | None = None) -> dict | None:
-        with self._lock:
-            for e in reversed(self.events):
-                if e.get("event") == event and episode in (None, e.get("episode")):
-                    return e
-        return None
 
     def wait_eos(self, roles: tuple[str, ...], timeout: float) -> bool:
         """Wait until every role's end-of-stream arrived and its last samples are in."""

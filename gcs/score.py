@@ -25,6 +25,7 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
+from landing_contract.fhan import TrackingDifferentiator
 from landing_contract.outcome import Judge, Outcome, Rules, penalty
 
 
@@ -59,8 +60,6 @@ class Score:
 def zmp_error(true_zmp: dict[float, tuple], estimate: dict[float, tuple], t_from: float,
               t_to: float) -> tuple[float | None, float | None]:
     """RMSE and worst planar error of the estimate against the FHAN-filtered truth."""
-    from autopilot.control.filters import TrackingDifferentiator
-
     td = None
     errs = []
     for t in sorted(true_zmp):

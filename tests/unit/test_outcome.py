@@ -84,7 +84,7 @@ def test_a_vehicle_that_climbs_away_is_a_flyaway_past_max_range():
 
 
 def test_zmp_error_against_fhan_filtered_truth():
-    from autopilot.control.filters import TrackingDifferentiator
+    from landing_contract.fhan import TrackingDifferentiator
     from gcs.score import FHAN_H, FHAN_R, zmp_error
 
     ts = [round(k * 1e-3, 6) for k in range(1000)]
