@@ -29,12 +29,21 @@ from landing_contract.mavudp import MavUdp, local
 from landing_contract.ports import Ports
 
 from . import px4, safety
-from .mission import GLOBAL_AMSL, GLOBAL_REL, MissionServer
-from .modes import Item, Modes
+from .mission import GLOBAL_AMSL, GLOBAL_REL, MissionServer, incline_item_error
+from .modes import TAKEOFF_ALT, Item, Modes
 from .telemetry import MSG_IDS, NAMES, STREAMS, Telemetry, euler_frd  # noqa: F401 (euler_frd: API)
 
 #: COMMAND_LONG's frame for the commands with a position in params 5-7: lat, lon [deg], AMSL [m]
 LONG_FRAME = d.MAV_FRAME_GLOBAL
+MAX_TAKEOFF_ALT = 100.0       # [m] above home
+#: command -> the params (0-based) it reads as whole numbers: NaN or out of int32 is refused
+WHOLE_PARAMS = {d.MAV_CMD_MISSION_START: (0,), d.MAV_CMD_DO_CHANGE_SPEED: (0,),
+                d.MAV_CMD_DO_SET_MODE: (0, 1, 2), d.MAV_CMD_REQUEST_MESSAGE: (0,),
+                d.MAV_CMD_SET_MESSAGE_INTERVAL: (0, 1), d.MAV_CMD_GET_MESSAGE_INTERVAL: (0,)}
+
+
+def _whole(x: float) -> bool:
+    return math.isfinite(x) and abs(x) < 2 ** 31
 
 
 class GcsLink:
@@ -188,6 +197,9 @@ class GcsLink:
     def _command(self, cmd: int, p: list, addr, frame: int = LONG_FRAME) -> None:
         modes, here = self.modes, np.asarray(self.state.get("p", np.zeros(3)))
         ok, why = False, ""
+        if not all(_whole(p[i]) for i in WHOLE_PARAMS.get(cmd, ())):
+            self._ack(cmd, False, addr, f"command {cmd}: invalid parameter")
+            return
         if cmd == d.MAV_CMD_COMPONENT_ARM_DISARM:
             arm = p[0] > 0.5
             if arm and not modes.s.armed:
@@ -207,7 +219,12 @@ class GcsLink:
         elif cmd == d.MAV_CMD_NAV_TAKEOFF:
             home_amsl = HOME_ALT + float(modes.home[2])
             alt = p[6] - home_amsl if p[6] > 100 else p[6]     # AMSL (QGC, MAVSDK) or relative
-            ok, why = modes.takeoff(here, alt if alt == alt and alt > 0 else 2.5)
+            if math.isnan(alt) or (math.isfinite(alt) and alt <= 0):
+                alt = TAKEOFF_ALT                              # NaN: the default, as PX4 reads it
+            if not math.isfinite(alt) or alt > MAX_TAKEOFF_ALT:
+                why = f"take-off altitude above {MAX_TAKEOFF_ALT:.0f} m"
+            else:
+                ok, why = modes.takeoff(here, alt)
         elif cmd == d.MAV_CMD_NAV_LAND:
             ok, why = modes.land(here)
         elif cmd == d.MAV_CMD_NAV_RETURN_TO_LAUNCH:
@@ -227,7 +244,10 @@ class GcsLink:
             self._reply([self.build("HOME_POSITION")], addr)
             return
         elif cmd == d.MAV_CMD_NAV_INCLINE_LAND:
-            ok, why = modes.incline_land(here, Item(cmd, tuple(p[:4]), p[4], p[5], p[6]))
+            it = Item(cmd, tuple(p[:4]), p[4], p[5], p[6])
+            why = incline_item_error(it)
+            if not why:
+                ok, why = modes.incline_land(here, it)
         elif cmd == d.MAV_CMD_MISSION_START:
             ok, why = modes.start_mission(int(p[0]))
         elif cmd == d.MAV_CMD_DO_CHANGE_SPEED:

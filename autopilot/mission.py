@@ -28,6 +28,37 @@ MISSION, FENCE, RALLY = d.MAV_MISSION_TYPE_MISSION, d.MAV_MISSION_TYPE_FENCE, d.
 NO_POSITION = {d.MAV_CMD_DO_CHANGE_SPEED, d.MAV_CMD_NAV_RETURN_TO_LAUNCH, d.MAV_CMD_DO_SET_HOME}
 
 
+MAX_IMPACT_SPEED = 20.0      # [m/s] the fastest incline landing accepted
+
+
+def incline_item_error(it: Item) -> str:
+    """Why a NAV_INCLINE_LAND cannot be flown ('' if it can): finite, a speed in (0, 20] m/s,
+    a direction that is one (its length 1 +- 0.1, normalised when flown)."""
+    speed, *direction = it.params
+    if not all(math.isfinite(float(c)) for c in (*it.params, it.x, it.y, it.z)):
+        return "incline land: non-finite parameter"
+    if not 0.0 < speed <= MAX_IMPACT_SPEED:
+        return f"incline land: speed must be in (0, {MAX_IMPACT_SPEED:g}] m/s"
+    if abs(math.sqrt(sum(c * c for c in direction)) - 1.0) > 0.1:
+        return "incline land: direction is not a unit vector"
+    return ""
+
+
+def item_error(it: Item) -> int:
+    """MAV_MISSION_ACCEPTED, or the MAV_MISSION_RESULT that refuses the item."""
+    if it.command == d.MAV_CMD_NAV_INCLINE_LAND and incline_item_error(it):
+        if not all(math.isfinite(float(c)) for c in it.params) or not 0 < it.params[0] <= MAX_IMPACT_SPEED:
+            return d.MAV_MISSION_INVALID_PARAM1
+        return d.MAV_MISSION_INVALID_PARAM2 if math.isfinite(it.z) else d.MAV_MISSION_INVALID_PARAM7
+    if it.command == d.MAV_CMD_DO_CHANGE_SPEED and not (math.isfinite(it.params[1]) and it.params[1] > 0):
+        return d.MAV_MISSION_INVALID_PARAM2
+    if it.command not in NO_POSITION and not math.isfinite(it.z):
+        return d.MAV_MISSION_INVALID_PARAM7
+    if it.command == d.MAV_CMD_NAV_WAYPOINT and not math.isfinite(it.params[0]):
+        return d.MAV_MISSION_INVALID_PARAM1
+    return d.MAV_MISSION_ACCEPTED
+
+
 def item_from_wire(m, home_world: np.ndarray) -> Item | None:
     """A MISSION_ITEM_INT as a local-NED item, or None if its frame is not one flown here.
     NAV_TAKEOFF's z is kept relative to home (as modes.py flies it); lat/lon 0/0 is "where the
@@ -98,6 +129,11 @@ class MissionServer:
         it = item_from_wire(m, self._modes().home)
         if it is None:
             self._ack(m, d.MAV_MISSION_UNSUPPORTED_FRAME, up["type"], addr)
+            self._upload = None
+            return
+        bad = item_error(it)
+        if bad != d.MAV_MISSION_ACCEPTED:
+            self._ack(m, bad, up["type"], addr)
             self._upload = None
             return
         up["items"].append(it)

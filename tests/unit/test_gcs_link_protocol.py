@@ -153,3 +153,24 @@ def test_fence_is_refused_and_rally_points_are_kept_apart_from_the_mission(link)
     assert gl.modes.rally[0][0] == pytest.approx(20.0, abs=0.02)
     assert [m.command for m in download(gl, gcs, M.MAV_MISSION_TYPE_RALLY)] == [M.MAV_CMD_NAV_RALLY_POINT]
     assert download(gl, gcs) == []
+
+
+def test_hostile_commands_and_items_are_refused_and_the_link_goes_on(link):
+    gl, gcs = link
+    nan, inf = float("nan"), float("inf")
+    for cmd, p in ((M.MAV_CMD_DO_SET_MODE, (nan, 4, 3)), (M.MAV_CMD_DO_SET_MODE, (1, inf, 3)),
+                   (M.MAV_CMD_REQUEST_MESSAGE, (nan,)), (M.MAV_CMD_SET_MESSAGE_INTERVAL, (30, nan)),
+                   (M.MAV_CMD_MISSION_START, (1e12,)), (M.MAV_CMD_DO_CHANGE_SPEED, (nan, 1))):
+        assert command(gl, gcs, cmd, *p) == M.MAV_RESULT_DENIED
+    assert command(gl, gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert command(gl, gcs, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5000.0) == M.MAV_RESULT_DENIED  # AMSL 5 km
+    assert command(gl, gcs, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, inf) == M.MAV_RESULT_DENIED
+    for p in ((nan, 0, 0, 1, 0, 0, 0), (1.0, 0, 0, 0, 0, 0, 0), (50.0, 0, 0, 1, 0, 0, 0), (1.0, 0, 0, 1, 0, 0, inf)):
+        assert command(gl, gcs, d.MAV_CMD_NAV_INCLINE_LAND, *p) == M.MAV_RESULT_DENIED
+    assert np.all(np.isfinite(gl.modes.ref.p))
+    local = M.MAV_FRAME_LOCAL_NED
+    assert upload(gl, gcs, [(local, M.MAV_CMD_NAV_WAYPOINT, 0, 0, 0, 0, 0, 0, nan)]) == M.MAV_MISSION_INVALID_PARAM7
+    assert upload(gl, gcs, [(local, d.MAV_CMD_NAV_INCLINE_LAND, nan, 0, 0, 1, 0, 0, 0)]) == M.MAV_MISSION_INVALID_PARAM1
+    assert upload(gl, gcs, [(local, d.MAV_CMD_NAV_INCLINE_LAND, 1, 0, 0, 3, 0, 0, 0)]) == M.MAV_MISSION_INVALID_PARAM2
+    assert gl.modes.s.mission == []
+    assert command(gl, gcs, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HEARTBEAT) == M.MAV_RESULT_ACCEPTED
