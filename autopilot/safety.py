@@ -3,9 +3,10 @@
 Pre-arm: the estimator stream is valid (received, finite, a unit attitude quaternion) and the
 vehicle is no more than ARM_TILT_DEG from level (PX4 refuses arming when its attitude check
 fails). Auto-disarm: COM_DISARM_LAND seconds after a NAV_LAND / RTL landing is on the ground, and
-on a tip-over (tilt beyond TIPOVER_DEG for TIPOVER_S, PX4's failure detector FD_FAIL_R/P with
-its trigger time). The incline landing is not disarmed when it touches down: its touchdown
-logic holds the vehicle on the slope with the rotors, and the flight's judge ends it.
+on a tip-over: tilt beyond FD_TILT_DEG for TIPOVER_S (PX4's failure detector FD_FAIL_R/P and
+its trigger time), beyond INCLINE_TIPOVER_DEG during an incline landing, where standing on a
+slope of up to 60° is the point. The incline landing is not disarmed when it touches down: its
+touchdown logic holds the vehicle on the slope with the rotors, and the flight's judge ends it.
 """
 from __future__ import annotations
 
@@ -15,7 +16,8 @@ from landing_contract.mavlink import incline_landing as d
 
 ARM_TILT_DEG = 30.0         # [deg] the steepest attitude arming accepts
 DISARM_LAND_S = 2.0         # [s] PX4's COM_DISARM_LAND default
-TIPOVER_DEG = 100.0         # [deg] tilt counted as a tip-over (the judge fails a flight at 120)
+FD_TILT_DEG = 60.0          # [deg] PX4's FD_FAIL_R / FD_FAIL_P default
+INCLINE_TIPOVER_DEG = 85.0  # [deg] on its side or beyond, during an incline landing
 TIPOVER_S = 0.3             # [s] PX4's FD_FAIL_R_TTRI / FD_FAIL_P_TTRI default
 
 
@@ -60,15 +62,16 @@ class AutoDisarm:
         if not s.armed or not state:
             self._landed_since = self._tipped_since = None
             return None
-        if tilt_deg(state["q"]) > TIPOVER_DEG:
+        limit = INCLINE_TIPOVER_DEG if modes.landing == "incline" else FD_TILT_DEG
+        if tilt_deg(state["q"]) > limit:
             self._tipped_since = t if self._tipped_since is None else self._tipped_since
-            if t - self._tipped_since >= TIPOVER_S:
+            if t - self._tipped_since >= TIPOVER_S - 1e-9:     # (sums of 1 ms steps)
                 return "tip-over detected: disarmed"
         else:
             self._tipped_since = None
         if modes.landing == "land" and s.landed_state == d.MAV_LANDED_STATE_ON_GROUND:
             self._landed_since = t if self._landed_since is None else self._landed_since
-            if t - self._landed_since >= DISARM_LAND_S:
+            if t - self._landed_since >= DISARM_LAND_S - 1e-9:
                 return "landed: disarmed"
         else:
             self._landed_since = None

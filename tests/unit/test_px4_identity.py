@@ -109,6 +109,8 @@ def test_arming_is_refused_upside_down_tilted_or_without_an_estimate():
 
 
 def test_auto_disarm_two_seconds_after_a_land_and_at_a_tip_over_not_on_the_incline():
+    """Landed (NAV_LAND) for COM_DISARM_LAND; tilted past PX4's 60° in flight, past 85° (on its
+    side) in an incline landing, for the failure detector's trigger time."""
     mo = Modes()
     mo.arm(True, np.zeros(3))
     mo.landing = "land"
@@ -123,3 +125,11 @@ def test_auto_disarm_two_seconds_after_a_land_and_at_a_tip_over_not_on_the_incli
     flipped = state((0.0, 1.0, 0.0, 0.0))
     assert w.update(30.0, flipped, mo) is None
     assert "tip-over" in w.update(30.0 + safety.TIPOVER_S, flipped, mo)
+
+    def tilted(deg):
+        return state((math.cos(math.radians(deg) / 2), math.sin(math.radians(deg) / 2), 0.0, 0.0))
+    mo.arm(True, np.zeros(3))
+    for landing, deg, disarms in (("incline", 70, False), ("incline", 90, True), ("", 70, True), ("", 50, False)):
+        mo.landing, w = landing, safety.AutoDisarm()
+        w.update(40.0, tilted(deg), mo)
+        assert (w.update(40.0 + safety.TIPOVER_S, tilted(deg), mo) is not None) == disarms, (landing, deg)
