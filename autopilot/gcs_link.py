@@ -218,7 +218,9 @@ class GcsLink:
                 self.on_arm()
         elif cmd == d.MAV_CMD_NAV_TAKEOFF:
             home_amsl = HOME_ALT + float(modes.home[2])
-            alt = p[6] - home_amsl if p[6] > 100 else p[6]     # AMSL (QGC, MAVSDK) or relative
+            # COMMAND_INT says its frame; COMMAND_LONG's param7 is AMSL (QGC, MAVSDK), or relative
+            # to home when it cannot be (below 100 m: no place on the map is that low here)
+            alt = p[6] if frame in GLOBAL_REL else (p[6] - home_amsl if p[6] > 100 else p[6])
             if math.isnan(alt) or (math.isfinite(alt) and alt <= 0):
                 alt = TAKEOFF_ALT                              # NaN: the default, as PX4 reads it
             if not math.isfinite(alt) or alt > MAX_TAKEOFF_ALT:

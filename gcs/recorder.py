@@ -271,7 +271,8 @@ class Recorder:
             if kind == "STATUSTEXT":
                 self._fox_write("log", t, fox.statustext_log(t, m.severity, m.text))
             elif kind == "GPS_RAW_INT" and m.fix_type >= 2:
-                self._fox_write("gps", t, fox.location_fix(t, m))
+                t_fix = m.time_usec * 1e-6                   # the autopilot's simulation time
+                self._fox_write("gps", t_fix, fox.location_fix(t_fix, m))
 
     def mavlink_sent(self, data: bytes) -> None:
         """What this ground station sent (one datagram: one or more frames)."""

@@ -17,8 +17,9 @@ from landing_contract.scenario import defaults, merge
 pytestmark = pytest.mark.integration
 
 # channels written from wall-clock quantities (raw GCS-link frames with 1 Hz wall-time
-# heartbeats, link timing statistics): everything else must be bit-identical for one seed
-WALL_CLOCK_TOPICS = ("/mavlink/gcs", "/link/stats")
+# heartbeats, and what is drawn from them: the GPS fix and the STATUSTEXT in the log, stamped as
+# they arrived; link timing statistics): everything else must be bit-identical for one seed
+WALL_CLOCK_TOPICS = ("/mavlink/gcs", "/link/stats", "/gps", "/log")
 
 
 def scenario(**kw):
@@ -122,11 +123,12 @@ def test_log_has_channels_schemas_and_metadata(two_flights):
         summary = r.get_summary()
         topics = {c.topic: c for c in summary.channels.values()}
         meta = {m.name: dict(m.metadata) for m in r.iter_metadata()}
-    for key in ("vehicle/truth", "vehicle/tf", "vehicle/episode", "autopilot/status", "autopilot/control"):
+    for key in ("vehicle/truth", "vehicle/episode", "autopilot/status", "autopilot/control"):
         ch = next(c for t, c in topics.items() if t.endswith(key))
         assert summary.schemas[ch.schema_id].encoding == "jsonschema"
     tf = next(c for t, c in topics.items() if t.endswith("vehicle/tf"))
     assert summary.schemas[tf.schema_id].name == "foxglove.FrameTransform"
+    assert summary.schemas[tf.schema_id].encoding == "protobuf"          # the Foxglove SDK's
     flight = meta["flight"]
     assert json.loads(flight["scenario"])["seed"] == 11 and flight["seed"] == "11"
     assert json.loads(flight["outcome"])["success"] is True and "version" in flight
