@@ -28,7 +28,7 @@ from landing_contract.mavlink import incline_landing as d
 from landing_contract.mavudp import MavUdp, local
 from landing_contract.ports import Ports
 
-from . import px4, safety
+from . import offboard, px4, safety
 from .mission import GLOBAL_AMSL, GLOBAL_REL, MissionServer, incline_item_error
 from .modes import TAKEOFF_ALT, Item, Modes
 from .telemetry import MSG_IDS, NAMES, STREAMS, Telemetry, euler_frd  # noqa: F401 (euler_frd: API)
@@ -110,6 +110,9 @@ class GcsLink:
                 out.append(d.MAVLink_mission_item_reached_message(value))
             elif kind == "current":
                 out.append(self.build("MISSION_CURRENT"))
+            elif kind == "offboard_lost":
+                out.append(d.MAVLink_statustext_message(d.MAV_SEVERITY_WARNING,
+                                                        b"offboard setpoints lost: holding", 0, 0))
             elif kind == "touchdown":
                 out.append(d.MAVLink_statustext_message(d.MAV_SEVERITY_INFO,
                                                         f"touchdown at t={value:.3f}s".encode(), 0, 0))
@@ -162,6 +165,17 @@ class GcsLink:
         here = np.asarray(self.state.get("p", np.zeros(3)))
         ok, why = self._set_mode(name, here)
         self._ack(d.MAV_CMD_DO_SET_MODE, ok, addr, why)
+
+    def _on_set_position_target_local_ned(self, m, addr) -> None:
+        """OFFBOARD's setpoint stream (autopilot/offboard.py); one not flown is counted, as PX4
+        drops it without an answer."""
+        sp, _why = offboard.setpoint_from(m, float(self.state.get("t", self.modes._t_last)))
+        if sp is None:
+            self.setpoints_refused += 1
+            return
+        self.modes.offboard_setpoint(sp)
+
+    setpoints_refused = 0
 
     def _on_timesync(self, m, addr) -> None:
         """TIMESYNC request (tc1 = 0): answered with our time [ns] and the sender's ts1."""

@@ -17,7 +17,7 @@ import numpy as np
 from landing_contract.hil import flip
 from landing_contract.mavlink import incline_landing as d
 
-from . import px4
+from . import offboard, px4
 from .control.base import Reference
 
 TAKEOFF_ALT = 2.5           # [m] above home: PX4's MIS_TAKEOFF_ALT default
@@ -92,6 +92,7 @@ class Modes:
         self.home = np.zeros(3)
         self.rally: list[np.ndarray] = []                  # rally points (world), for AUTO.RTL
         self.landing = ""                                  # "" | "land" (NAV_LAND, RTL) | "incline"
+        self.setpoint: offboard.Setpoint | None = None     # the newest OFFBOARD setpoint
 
     # -- commands (from the GCS link) ---------------------------------------------------------
     def arm(self, on: bool, p: np.ndarray) -> tuple[bool, str]:
@@ -125,6 +126,22 @@ class Modes:
         self._target = np.asarray(target, dtype=float).copy()
         self._phase = "reposition"
         self.s.mode = "AUTO.LOITER"
+        return True, ""
+
+    def offboard_setpoint(self, sp: "offboard.Setpoint") -> None:
+        """A SET_POSITION_TARGET_LOCAL_NED: a stream repeating its setpoint keeps the leg it flies."""
+        if offboard.same(self.setpoint, sp):
+            self.setpoint.t = sp.t
+        else:
+            self.setpoint = sp
+
+    def start_offboard(self, t: float) -> tuple[bool, str]:
+        sp = self.setpoint
+        if sp is None or t - sp.t > offboard.LOSS_S:
+            return False, "offboard: no setpoint stream"
+        self._phase = "offboard"
+        self.s.mode = "OFFBOARD"
+        self.landing = ""
         return True, ""
 
     def rtl(self, p: np.ndarray) -> tuple[bool, str]:
@@ -170,6 +187,8 @@ class Modes:
             return self.takeoff(p, TAKEOFF_ALT)
         if name == "AUTO.RTL":
             return self.rtl(p)
+        if name == "OFFBOARD":
+            return self.start_offboard(self._t_last)
         return False, f"mode {name} is not flown here"
 
     def start_mission(self, first: int) -> tuple[bool, str]:
@@ -279,6 +298,8 @@ class Modes:
                 self._item_done("waypoint")
         elif ph == "reposition":
             self._goto(p, self._target, v, CRUISE_SPEED, dt)
+        elif ph == "offboard":
+            self._offboard(t, p, v, dt)
         elif ph == "rtl_climb":
             if self._goto(p, self._rtl[0], v, CLIMB_SPEED, dt):
                 self._phase = "rtl_return"
@@ -343,6 +364,22 @@ class Modes:
             if switches:
                 s.landed_state = d.MAV_LANDED_STATE_ON_GROUND
         return self.ref
+
+    def _offboard(self, t: float, p: np.ndarray, v: np.ndarray, dt: float) -> None:
+        s, sp = self.s, self.setpoint
+        if sp is None or t - sp.t > offboard.LOSS_S:        # PX4's failsafe: hold where it is
+            self._hold(p)
+            s.mode = "AUTO.LOITER"
+            s.events.append(("offboard_lost", t))
+            return
+        if sp.p is not None:
+            self._goto(p, sp.p, v, CRUISE_SPEED, dt)
+        else:
+            r = self.ref
+            r.v, r.a = sp.v.copy(), np.zeros(3)
+            r.p = r.p + sp.v * dt
+        if s.landed_state != d.MAV_LANDED_STATE_IN_AIR and p[2] > self.home[2] + 0.3:
+            s.landed_state = d.MAV_LANDED_STATE_IN_AIR
 
     def _item_done(self, what: str) -> None:
         s = self.s

@@ -14,14 +14,15 @@ MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD":
 AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6}
 
 #: the modes this autopilot flies (a multicopter without RC: no MANUAL, ALTCTL, ACRO,
-#: STABILIZED; no OFFBOARD, as SET_POSITION_TARGET_LOCAL_NED is not served)
-FLOWN = ("POSCTL", "AUTO.TAKEOFF", "AUTO.LOITER", "AUTO.MISSION", "AUTO.LAND", "AUTO.RTL")
+#: STABILIZED); OFFBOARD on SET_POSITION_TARGET_LOCAL_NED (autopilot/offboard.py)
+FLOWN = ("POSCTL", "AUTO.TAKEOFF", "AUTO.LOITER", "AUTO.MISSION", "AUTO.LAND", "AUTO.RTL", "OFFBOARD")
 
-#: what the link serves, and nothing it does not (no SET_ATTITUDE_TARGET, no SET_POSITION_TARGET_*,
-#: no FTP, no fence: fence uploads are refused)
+#: what the link serves, and nothing it does not (no SET_ATTITUDE_TARGET, no
+#: SET_POSITION_TARGET_GLOBAL_INT, no FTP, no fence: fence uploads are refused)
 CAPABILITIES = (d.MAV_PROTOCOL_CAPABILITY_MISSION_INT | d.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | d.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | d.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                | d.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
+                | d.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+                | d.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
 
 FLIGHT_SW = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF    # PX4 1.15.0, release (FIRMWARE_VERSION_TYPE 255)
 VENDOR_ID, PRODUCT_ID = 0, 0

@@ -1,7 +1,7 @@
 """`sitl up` driven by the real client libraries, the way their users drive a PX4 vehicle:
 pymavlink in QGC's connect sequence (heartbeat, version, full parameter download, mission
 download and upload in a global frame, PX4 mode change, arm, fly the mission, land), MAVSDK
-(connect, wait for health, arm, take off, hold, land). Real time: run under the heavy lock."""
+(connect, wait for health, arm, take off, hold, an OFFBOARD position, land). Real time: run under the heavy lock."""
 from __future__ import annotations
 
 import asyncio
@@ -132,10 +132,11 @@ def test_qgc_connect_sequence_and_a_global_frame_mission_with_pymavlink(stack):
         conn.close()
 
 
-def test_mavsdk_waits_for_health_arms_takes_off_holds_and_lands(stack):
+def test_mavsdk_waits_for_health_arms_takes_off_holds_flies_offboard_and_lands(stack):
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.info import InfoAsync
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
     from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
     async def until(what, timeout):
@@ -153,6 +154,7 @@ def test_mavsdk_waits_for_health_arms_takes_off_holds_and_lands(stack):
             drone = await sdk.first_autopilot(timeout_s=30)
             assert drone is not None
             tel, act, info = TelemetryAsync(drone), ActionAsync(drone), InfoAsync(drone)
+            off = OffboardAsync(drone)
 
             async def healthy():
                 return await tel.health_all_ok()
@@ -173,6 +175,17 @@ def test_mavsdk_waits_for_health_arms_takes_off_holds_and_lands(stack):
 
             async def holding():
                 return await tel.flight_mode() == FlightMode.HOLD
+            await until(holding, 5)
+            # OFFBOARD: a position 1.5 m north, streamed by MAVSDK at 20 Hz as PX4 needs
+            start = (await tel.position_velocity_ned()).position
+            await off.set_position_ned(PositionNedYaw(start.north_m + 1.5, start.east_m, start.down_m, 0.0))
+            await off.start()
+
+            async def north():
+                return (await tel.position_velocity_ned()).position.north_m > start.north_m + 1.3
+            await until(north, 15)
+            assert await tel.flight_mode() == FlightMode.OFFBOARD
+            await off.stop()                            # MAVSDK's stop: PX4's hold
             await until(holding, 5)
             await act.land()
 

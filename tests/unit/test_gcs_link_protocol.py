@@ -174,3 +174,27 @@ def test_hostile_commands_and_items_are_refused_and_the_link_goes_on(link):
     assert upload(gl, gcs, [(local, d.MAV_CMD_NAV_INCLINE_LAND, 1, 0, 0, 3, 0, 0, 0)]) == M.MAV_MISSION_INVALID_PARAM2
     assert gl.modes.s.mission == []
     assert command(gl, gcs, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HEARTBEAT) == M.MAV_RESULT_ACCEPTED
+
+
+def test_offboard_needs_a_setpoint_stream_and_refuses_what_it_cannot_fly(link):
+    gl, gcs = link
+    custom = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert command(gl, gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert command(gl, gcs, M.MAV_CMD_DO_SET_MODE, custom, 6, 0) == M.MAV_RESULT_DENIED     # no stream
+    vel_only = 0b0000_1100_0000_0111 | 0b1_1100_0000         # position, accel, yaw ignored
+    nan = float("nan")
+    hostile = [(M.MAV_FRAME_BODY_NED, vel_only, 0, 0, 0, 1, 0, 0),      # a frame not flown
+               (M.MAV_FRAME_LOCAL_NED, 0, 1, 2, 3, 0, 0, 0),              # acceleration used
+               (M.MAV_FRAME_LOCAL_NED, vel_only, 0, 0, 0, nan, 0, 0)]     # NaN velocity
+    for frame, mask, x, y, z, vx, vy, vz in hostile:
+        gcs.mav.set_position_target_local_ned_send(0, 1, 1, frame, mask, x, y, z, vx, vy, vz, 0, 0, 0, 0, 0)
+    end = time.monotonic() + 2
+    while gl.setpoints_refused < 3 and time.monotonic() < end:
+        gl.poll()
+    assert gl.setpoints_refused == 3 and gl.modes.setpoint is None
+    pos_only = 0b0000_1101_1111_1000                          # velocity, accel, yaw ignored
+    gcs.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, pos_only, 1.0, 2.0, -3.0,
+                                               0, 0, 0, 0, 0, 0, 0, 0)
+    assert command(gl, gcs, M.MAV_CMD_DO_SET_MODE, custom, 6, 0) == M.MAV_RESULT_ACCEPTED
+    assert gl.modes.s.mode == "OFFBOARD"
+    assert gl.modes.setpoint.p.tolist() == [1.0, -2.0, 3.0]    # NED -> the world's z up

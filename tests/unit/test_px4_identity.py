@@ -20,7 +20,7 @@ from landing_contract.mavlink import incline_landing as d
 
 # px4_custom_mode.h: main modes and AUTO sub modes, as PX4 defines them
 PX4_H = {"POSCTL": (3, 0), "AUTO.TAKEOFF": (4, 2), "AUTO.LOITER": (4, 3), "AUTO.MISSION": (4, 4),
-         "AUTO.RTL": (4, 5), "AUTO.LAND": (4, 6)}
+         "AUTO.RTL": (4, 5), "AUTO.LAND": (4, 6), "OFFBOARD": (6, 0)}
 
 
 @pytest.mark.parametrize("name", px4.FLOWN)
@@ -42,9 +42,10 @@ def test_capabilities_claim_only_what_is_served():
                 d.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT, d.MAV_PROTOCOL_CAPABILITY_MAVLINK2):
         assert caps & bit
     for bit in (d.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET, d.MAV_PROTOCOL_CAPABILITY_FTP,
-                d.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED, d.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE):
+                d.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT, d.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE):
         assert not caps & bit
-    assert "OFFBOARD" not in px4.FLOWN
+    # OFFBOARD is flown because SET_POSITION_TARGET_LOCAL_NED is served, and only then
+    assert "OFFBOARD" in px4.FLOWN and caps & d.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
 
 
 @settings(max_examples=200, deadline=None)
@@ -133,3 +134,23 @@ def test_auto_disarm_two_seconds_after_a_land_and_at_a_tip_over_not_on_the_incli
         mo.landing, w = landing, safety.AutoDisarm()
         w.update(40.0, tilted(deg), mo)
         assert (w.update(40.0 + safety.TIPOVER_S, tilted(deg), mo) is not None) == disarms, (landing, deg)
+
+
+def test_offboard_flies_a_velocity_setpoint_and_holds_when_the_stream_stops():
+    from autopilot import offboard
+    mo = Modes()
+    mo.arm(True, np.zeros(3))
+    assert not mo.start_offboard(0.0)[0]                       # no stream yet
+    v_ned = (0.5, 0.0, -0.2)                                   # north, up 0.2 m/s
+    mo.offboard_setpoint(offboard.Setpoint(0.0, v=np.array([v_ned[0], -v_ned[1], -v_ned[2]])))
+    assert mo.start_offboard(0.0) == (True, "") and mo.s.mode == "OFFBOARD"
+    p = np.zeros(3)
+    for k in range(1, 501):                                    # 0.5 s, setpoints at 50 Hz
+        t = k * 1e-3
+        if k % 20 == 0:
+            mo.offboard_setpoint(offboard.Setpoint(t, v=np.array([0.5, 0.0, 0.2])))
+        ref = mo.update(t, p, np.zeros(3), 0)
+    assert ref.p == pytest.approx([0.25, 0.0, 0.10], abs=2e-3)   # v t, exactly integrated
+    for k in range(501, 1600):                                 # the stream stops at 0.5 s
+        ref = mo.update(k * 1e-3, p, np.zeros(3), 0)
+    assert mo.s.mode == "AUTO.LOITER" and ("offboard_lost", pytest.approx(1.501, abs=1e-3)) in mo.s.events
