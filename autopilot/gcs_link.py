@@ -7,8 +7,9 @@ protocol (mission, rally; fences refused) is autopilot/mission.py; arming checks
 auto-disarm are autopilot/safety.py. COMMAND_LONG / COMMAND_INT are answered by COMMAND_ACK:
 arm/disarm, take off, land, return, reposition, set mode (PX4's main/sub mode), set home, get
 home, mission start, change speed, request message / autopilot capabilities / protocol version,
-set / get message interval, the dialect's incline land. The parameter protocol: controller
-gains are parameters; CTRL_VARIANT chooses the controller while disarmed.
+set / get message interval, the dialect's incline land. SET_POSITION_TARGET_LOCAL_NED feeds
+OFFBOARD (autopilot/offboard.py), SET_MODE and TIMESYNC are answered. The parameter protocol:
+controller gains are parameters; CTRL_VARIANT chooses the controller while disarmed.
 
 Telemetry streams are paced in simulation time; HEARTBEAT in wall time (1 Hz) so that a paused
 lockstep stack still shows as alive.
