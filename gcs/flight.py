@@ -30,20 +30,14 @@ from landing_contract.mavlink import incline_landing as d
 from landing_contract.outcome import Outcome, penalty
 from landing_contract.ports import Ports, free_instance, release_instance
 from landing_contract.controllers import CTRL_VARIANT, variant_names
+from landing_contract.plant_match import EFFECT_PARAMS
 from landing_contract.scenario import platform_rise, validate
 
 from .client import GroundStation, LinkError
+from .events import EpisodeEvents
 from .recorder import Recorder, unused_path
 
 STARTUP_TIMEOUT_S = 30.0
-#: controller parameters that model an effect of the plant, and the value that matches a plant
-#: with that effect switched off ([plant.effects]), set unless the scenario sets them itself, as
-#: an airframe's parameters are matched to its vehicle. YAW_JR_COMP's pre-filter cancels the
-#: rotors' spin-up reaction J_r Ω̇ (App. B.2, A12, the `gyroscopic` effect); on a plant without
-#: it the filter is a 0.19 s lag in the yaw loop, and with `gyroscopic` and `flapping` off
-#: `proposed` and `no_nn` yawed through ±150°, tipped over in the air and fell off the platform
-#: (seed 0, 8°, 0.8 m/s)
-EFFECT_PARAMS = {"gyroscopic": {"YAW_JR_COMP": 0.0}}
 # No truth sample (or no HEARTBEAT) for this long while flying: the stack is gone or hung. A
 # process that dies is seen at once (its exit), and each process reports a dead peer itself
 # within 1.5 s (landing_contract.liveness); this is for a stack that hangs without dying, so it
@@ -117,6 +111,8 @@ class Flight:
         self.stack = None
         self.rec: Recorder | None = None
         self.gs: GroundStation | None = None
+        self.clock = "lockstep"              # the stack's, as the vehicle reports it
+        self.events = EpisodeEvents()
 
     def say(self, msg: str) -> None:
         if self.verbose:
@@ -181,15 +177,19 @@ class Flight:
                 self.stack = stack
                 if note:
                     self.say(f"gcs: {note}")
-            self.rec = Recorder(self.ports, self.log_path)
+            # the log starts with the flight's episode (a running stack's idling is not in it)
+            self.rec = Recorder(self.ports, self.log_path, gated=True, on_episode=self.events.feed)
             self.log_path = self.rec.path     # taken meanwhile by another flight: the next name
             self.rec.start_metadata(self._flight_meta({"outcome": {"done": False, "reason": "in flight"}}))
-            self._wait_bus()
+            state = self._wait_bus()
+            self.clock = state.get("clock", "lockstep")
             if self.connect or self.kept is not None:
                 self._query("pause")
+            self.rec.expect_episode(after=int(state.get("episode", -1)))
             reply = self._query("reset", sc)
             world, self.episode = reply["world"], reply["episode"]
-            self.gs = GroundStation(self.ports, on_frame=self.rec.mavlink_frame, key=self._key)
+            self.gs = GroundStation(self.ports, on_frame=self.rec.mavlink_frame, key=self._key,
+                                    on_sent=self.rec.mavlink_sent)
             self.gs.wait_heartbeat(STARTUP_TIMEOUT_S, self._check_alive)
             self._configure_controller()
             af = Airframe().with_overrides(**sc["plant"]["airframe"])
@@ -236,10 +236,10 @@ class Flight:
         while True:
             self._check_alive()
             self.gs.poll(0.05)
-            end = self.rec.latest_event("end", self.episode)
+            end = self.events.latest("end", self.episode)
             if end is not None:
                 return end
-            imp = self.rec.latest_event("impact", self.episode)
+            imp = self.events.latest("impact", self.episode)
             if not announced and imp is not None:
                 self.say(f"gcs: impact at t = {imp['t']:.3f} s, speed "
                          f"{np.linalg.norm(imp['info']['v']):.2f} m/s")
@@ -295,8 +295,9 @@ class Flight:
 
     def _flight_meta(self, extra: dict) -> dict:
         sc = self.scenario
+        clock = getattr(self, "clock", "realtime" if self.connect else "lockstep")
         return {"scenario": sc, "seed": str(sc["seed"]), "instance": str(self.instance),
-                "clock": "realtime" if self.connect else "lockstep", **extra}
+                "clock": clock, **extra}
 
     def _abort(self, e: BaseException) -> None:
         try:

@@ -29,8 +29,14 @@ COMMANDS = [d.MAV_CMD_COMPONENT_ARM_DISARM, d.MAV_CMD_NAV_TAKEOFF, d.MAV_CMD_NAV
 NAMES = ["CTRL_VARIANT", *sorted(PARAMS)[:20], "NOPE"]
 
 
+#: fields whose NaN is MAVLink's own "unknown" (common.xml), not a value
+NAN_MEANS_UNKNOWN = {("ALTITUDE", "altitude_terrain")}
+
+
 def _finite_fields(m) -> bool:
     for name in m.get_fieldnames():
+        if (m.get_type(), name) in NAN_MEANS_UNKNOWN:
+            continue
         v = getattr(m, name)
         for x in (v if isinstance(v, list) else [v]):
             if isinstance(x, float) and not math.isfinite(x):
@@ -267,11 +273,14 @@ def test_a_nan_command_is_held_and_counted(vehicle_end):
     v, pilot = vehicle_end
     v._sent_us = 10**6
     v.command = np.full(4, 0.3)
+    while v.link.wait(0.05):                          # what earlier tests left in the socket
+        v._receive()
     n = v.rejected
     pilot.send([d.MAVLink_hil_actuator_controls_message(5, [math.nan] * 16, 0, 0)], local(v.ports.hil))
-    v.link.wait(0.5)
-    for m in v._receive():
-        v._queue(m)
+    end = time.monotonic() + 5.0
+    while v.rejected == n and time.monotonic() < end and v.link.wait(0.5):
+        for m in v._receive():
+            v._queue(m)
     assert v.rejected == n + 1 and (v.command == 0.3).all()
 
 
