@@ -5,18 +5,23 @@ Channels: the scene, the vehicle's FrameTransform and the episode events in Foxg
 well-known schemas (gcs/foxglove_scene.py, as the logs have them), and the plot channels
 (vehicle/truth, vehicle/zmp, autopilot/control, autopilot/status) as JSON with the bus's
 schemas, thinned to PLOT_HZ of simulation time. The static scene (ground, platform, vehicle) is
-sent again every second so a panel opened late shows it.
+sent again every second so a panel opened late shows it. The server also listens on the GCS
+link as one more ground station (a HEARTBEAT a second makes the autopilot send it its streams):
+STATUSTEXT goes to the Log channel and the simulated GPS fix to a LocationFix channel.
 """
 from __future__ import annotations
 
 import json
 import threading
+import time
 
 import foxglove
-from foxglove.channels import FrameTransformChannel, LogChannel, SceneUpdateChannel
+from foxglove.channels import FrameTransformChannel, LocationFixChannel, LogChannel, SceneUpdateChannel
 
 from landing_contract import bus
 from landing_contract.airframe import Airframe
+from landing_contract.mavlink import incline_landing as d
+from landing_contract.mavudp import MavUdp, local
 from landing_contract.ports import Ports
 
 from . import foxglove_scene as fox
@@ -55,6 +60,7 @@ class LiveServer:
         self.scene = SceneUpdateChannel(f"{top}/scene", context=self.ctx)
         self.tf = FrameTransformChannel(f"{top}/vehicle/tf", context=self.ctx)
         self.log = LogChannel(f"{top}/log", context=self.ctx)
+        self.gps = LocationFixChannel(f"{top}/gps", context=self.ctx)
         self.plots = {k: foxglove.Channel(f"{top}/{k}", message_encoding="json", context=self.ctx,
                                           schema=foxglove.Schema(name=bus.SCHEMAS[k]["title"], encoding="jsonschema",
                                                                  data=json.dumps(bus.SCHEMAS[k]).encode()))
@@ -70,6 +76,10 @@ class LiveServer:
         self._sub = bus.subscribe_all(self.session, instance, self._on_sample)
         self._beat = threading.Thread(target=self._republish, daemon=True)
         self._beat.start()
+        self.mav = MavUdp.ephemeral(255, d.MAV_COMP_ID_UDP_BRIDGE)
+        self._autopilot = local(Ports(instance).autopilot_gcs)
+        self._gcs = threading.Thread(target=self._listen_gcs_link, daemon=True)
+        self._gcs.start()
 
     @property
     def url(self) -> str:
@@ -83,6 +93,31 @@ class LiveServer:
                 static = list(self._static)
             for u in static:
                 self.scene.log(u)
+
+    def _listen_gcs_link(self) -> None:
+        """STATUSTEXT and GPS_RAW_INT from the autopilot, stamped with the newest bus time."""
+        last_hb = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now - last_hb >= 1.0:
+                last_hb = now
+                self.mav.send([d.MAVLink_heartbeat_message(d.MAV_TYPE_GCS, d.MAV_AUTOPILOT_INVALID,
+                                                           0, 0, 0, 3)], self._autopilot)
+            try:
+                self.mav.wait(0.2)
+                got = self.mav.recv()
+            except OSError:                       # closed under us: stopping
+                return
+            for m, _addr, _raw in got:
+                kind = m.get_type()
+                if kind == "STATUSTEXT":
+                    t = self._t
+                    self.log.log(fox.statustext_log(t, m.severity, m.text), log_time=int(t * 1e9))
+                elif kind == "GPS_RAW_INT" and m.fix_type >= 2:
+                    t = m.time_usec * 1e-6
+                    self.gps.log(fox.location_fix(t, m), log_time=int(t * 1e9))
+
+    _t = 0.0                                      # the newest simulation time on the bus
 
     def _ask_world(self) -> None:
         """Joined after the episode started: the vehicle's state query says what world it is."""
@@ -105,6 +140,7 @@ class LiveServer:
                 continue
             t = float(s.get("t", 0.0))
             ns = int(round(t * 1e9))
+            self._t = t
             if suffix == "vehicle/tf":
                 self.tf.log(fox.frame_transform(s), log_time=ns)
             elif suffix == "vehicle/episode":
@@ -137,6 +173,8 @@ class LiveServer:
 
     def close(self) -> None:
         self._stop.set()
+        self._gcs.join(1.0)
+        self.mav.close()
         try:
             self._sub.undeclare()
         except Exception:

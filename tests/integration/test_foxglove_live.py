@@ -57,7 +57,8 @@ def test_a_foxglove_client_sees_the_scene_and_the_vehicle_live(stack):
             time.sleep(0.2)
     try:
         channels = {}
-        while not {"scene", "vehicle/tf", "vehicle/truth"} <= {c["topic"].split("/", 3)[3] for c in channels.values()}:
+        while not {"scene", "vehicle/tf", "vehicle/truth", "gps"} <= {c["topic"].split("/", 3)[3]
+                                                                      for c in channels.values()}:
             msg = ws.recv()
             if isinstance(msg, str):
                 m = json.loads(msg)
@@ -69,23 +70,31 @@ def test_a_foxglove_client_sees_the_scene_and_the_vehicle_live(stack):
         assert scene["schemaName"] == "foxglove.SceneUpdate" and scene["encoding"] == "protobuf"
         assert tf["schemaName"] == "foxglove.FrameTransform"
         assert by_topic[f"/sitl/{INSTANCE}/vehicle/truth"]["encoding"] == "json"
+        gps = by_topic[f"/sitl/{INSTANCE}/gps"]
+        assert gps["schemaName"] == "foxglove.LocationFix"
         ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-            {"id": 1, "channelId": scene["id"]}, {"id": 2, "channelId": tf["id"]}]}))
+            {"id": 1, "channelId": scene["id"]}, {"id": 2, "channelId": tf["id"]},
+            {"id": 3, "channelId": gps["id"]}]}))
         Scene, Tf = sdk_class("foxglove.SceneUpdate"), sdk_class("foxglove.FrameTransform")
-        entities, transforms = set(), 0
+        Fix = sdk_class("foxglove.LocationFix")
+        entities, transforms, fixes = set(), 0, []
         end = time.monotonic() + 20
-        while time.monotonic() < end and not ({"ground", "platform", "vehicle"} <= entities and transforms > 10):
+        while time.monotonic() < end and not ({"ground", "platform", "vehicle"} <= entities
+                                              and transforms > 10 and fixes):
             msg = ws.recv()
             if isinstance(msg, bytes) and msg[0] == 1:              # messageData
                 sub, = struct.unpack_from("<I", msg, 1)
                 data = msg[1 + 4 + 8:]
                 if sub == 1:
                     entities |= {e.id for e in Scene.FromString(data).entities}
-                else:
+                elif sub == 2:
                     t = Tf.FromString(data)
                     assert (t.parent_frame_id, t.child_frame_id) == ("world", "vehicle")
                     transforms += 1
+                else:
+                    fixes.append(Fix.FromString(data))          # the simulated GPS, off the GCS link
         assert {"ground", "platform", "vehicle"} <= entities
         assert transforms > 10
+        assert fixes and abs(fixes[0].latitude - 47.397742) < 1e-3
     finally:
         ws.close()
