@@ -5,7 +5,8 @@ Each process is a child in its own process group; `stop` sends SIGINT, waits, th
 A pid file per instance under the run directory lets `sitl down` stop a stack started elsewhere.
 
 The processes die with their owner, whatever killed it: each asks the kernel for SIGKILL when
-the process that started it ends (Linux's PR_SET_PDEATHSIG). Before a stack starts on an
+the process that started it ends (Linux's PR_SET_PDEATHSIG, set by `sitl.owned` before it
+becomes the process). Before a stack starts on an
 instance, a live stack there (pid file or not: an orphan from elsewhere) is reported in one
 sentence and a stale pid file is removed.
 """
@@ -134,10 +135,10 @@ class Stack:
         owner = os.getpid()
         for name, cmd in (("vehicle", vcmd), ("autopilot", acmd)):
             err = open(self.errfile(name), "w")
-            self.procs[name] = subprocess.Popen(
-                cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL if self.quiet else None,
-                stderr=err, text=True, start_new_session=True, env=env,
-                preexec_fn=lambda: die_with_parent(owner))
+            self.procs[name] = subprocess.Popen(      # sitl/owned.py: dies with this process
+                [py, "-m", "sitl.owned", str(owner), *cmd], stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL if self.quiet else None,
+                stderr=err, text=True, start_new_session=True, env=env)
             err.close()
         self.pidfile.write_text(json.dumps({k: p.pid for k, p in self.procs.items()}))
         return note
