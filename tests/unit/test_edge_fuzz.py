@@ -292,3 +292,32 @@ def test_arming_after_a_reset_takes_the_reset_worlds_reference(instance):
     finally:
         ap.close()
         release_instance(n)
+
+
+json_value = st.recursive(st.none() | st.booleans() | st.integers() | f32 | st.text(max_size=8),
+                          lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=8), c, max_size=3),
+                          max_leaves=8)
+reset_body = st.one_of(
+    json_value,
+    st.fixed_dictionaries({}, optional={
+        "world": st.dictionaries(st.sampled_from(["incline_deg", "friction", "platform_size", "nope"]),
+                                 json_value, max_size=3),
+        "mission": st.dictionaries(st.sampled_from(["altitude", "impact_speed", "hold_s"]), f32, max_size=2),
+        "controller": st.fixed_dictionaries({}, optional={"variant": st.text(max_size=9),
+                                                          "params": st.dictionaries(st.text(max_size=6), f32)}),
+        "seed": st.integers(-2**70, 2**70)}))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+@given(st.one_of(reset_body.map(lambda v: __import__("json").dumps(v).encode()), st.binary(max_size=64)))
+def test_the_vehicles_reset_request_answers_anything(vehicle_end, payload):
+    """The bus's reset query (its payload is a scenario): an answer, never an exception, and a
+    world that is finite whatever was asked."""
+    import queue
+    v, _ = vehicle_end
+    box: queue.Queue = queue.Queue()
+    v.requests.put(("reset", payload, box))
+    v._serve_requests()
+    ok, reply = box.get_nowait()
+    assert ok or reply["error"]
+    assert np.isfinite(v.model.state.p).all()
