@@ -237,6 +237,7 @@ assert 0 < hil.SENSOR_FIELDS < 256
 _SENSOR_HEAD = struct.Struct("<BBBBBB3sQ6f")
 _SENSOR_TAIL = HIL_SENSOR.payload.pack(0, *(0.0,) * 13, hil.SENSOR_FIELDS, 0)[32:61]
 _ODO_HEAD = struct.Struct("<BBBBBB3sQ3f4f6f")
+_SW_BODY = struct.Struct("<BBBBBB3sQB")
 _ODO_TAIL = ODOMETRY.payload.pack(0, *(0.0,) * 13, *_NAN21, *_NAN21, d.MAV_FRAME_LOCAL_NED,
                                   d.MAV_FRAME_BODY_FRD, 0, d.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)[60:]
 
@@ -271,9 +272,16 @@ def encode_sensor_wire(mav, t: int, a, g, p, q, v_body, w, switches: int) -> byt
                 + encode(SWITCHES, (t, switches), seq, sy, co, sg))
     b1 = _SENSOR_HEAD.pack(61, 0, 0, seq, sy, co, HIL_SENSOR._id3, t, *a, *g) + _SENSOR_TAIL
     b2 = _ODO_HEAD.pack(233, 0, 0, seq, sy, co, ODOMETRY._id3, t, *p, *q, *v_body, *w) + _ODO_TAIL
+    # LANDING_GEAR_SWITCHES: time_usec then states; with states = 0 the trailing zeros of the
+    # little-endian time go too (at least one byte stays)
+    if switches:
+        b3 = _SW_BODY.pack(9, 0, 0, seq, sy, co, _SW_ID, t, switches)
+    else:
+        n = (t.bit_length() + 7) >> 3 or 1
+        b3 = _BODY.pack(n, 0, 0, seq, sy, co) + _SW_ID + t.to_bytes(8, "little")[:n]
     return b"".join((b"\xfd", b1, _CRC.pack(_mcrf4xx(b1 + HIL_SENSOR._extra)),
                      b"\xfd", b2, _CRC.pack(_mcrf4xx(b2 + ODOMETRY._extra)),
-                     encode(SWITCHES, (t, switches), seq, sy, co)))
+                     b"\xfd", b3, _CRC.pack(_mcrf4xx(b3 + SWITCHES._extra))))
 
 
 # Armed, four commands (the step's answer): no trailing zeros to drop (mode is the last byte).

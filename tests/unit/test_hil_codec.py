@@ -6,6 +6,7 @@ import struct
 import time
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -217,3 +218,12 @@ def test_decode_step_reads_the_step_datagram_as_decode_frames(vals, t_us, switch
     full = hc.decode_frames(gram)
     if full is not None:                             # the prefix is the full decode's head
         assert [(L, f[:14]) if L is hc.ODOMETRY else (L, f) for L, f in full] == hc.decode_step(gram)
+
+
+@pytest.mark.parametrize("t_us", [0, 1, 255, 256, 65535, 2**40 + 7, 2**64 - 1])
+@pytest.mark.parametrize("switches", [0, 1, 15])
+def test_switch_frame_truncation_at_byte_boundaries(t_us, switches):
+    """With no switch pressed MAVLink 2 drops the time's high zero bytes too (one byte stays)."""
+    s = _sample(list(range(15)), t_us, switches, np.random.default_rng(0))
+    mav = d.MAVLink(None, 1, 1)
+    assert hc.encode_sensor_step(mav, s) == b"".join(m.pack(mav) for m in hil.sensor_messages(s))
