@@ -286,6 +286,13 @@ class ParameterEstimatorReference:
         self.inertia_diag = (ixx, iyy, izz)
 
 
+#: the filtered state `StateFilter.est` (its kernel's st): p̂, v̂ (world), q̂, R̂ row by row, η̂ =
+#: Z-Y-X Euler angles of R̂ (`outer.euler_zyx`), ω (the gyro); the outer loop's and the MRAC's
+#: kernels read it (`outer._E_*`, `mrac._E_*`, checked in tests/unit/test_mrac.py)
+(E_P, E_V, E_Q, E_R, E_ETA, E_OMEGA, N_EST) = (0, 3, 6, 10, 19, 22, 25)
+_NO_EST = np.zeros(N_EST)                   # (`ParameterEstimator.update` reads no `est`)
+
+
 # -- the compiled estimator cycle -------------------------------------------------------------
 # `_prm` (ParameterEstimator.configure): the EST_* parameters in `defaults` order, then m_base,
 # Izz,nom, 1/Ixx,nom, 1/Iyy,nom
@@ -302,10 +309,11 @@ assert _EST_KEYS[_P_V_MAX] == "EST_V_MAX" and len(_EST_KEYS) == _P_M_BASE
     0, 1, 2, 3, 4, 5, 6, 7, 9, 11, 13, 25, 26, 27, 28, 29, 30)
 _DLY_CAP = 1024                                     # entries: EST_ACT_DLY up to ~1 s at 1 kHz
 _N_ST_E = _S_DLY + 4 * _DLY_CAP
-_IN_E = struct.Struct("<17d")
 # `inp`: t, dt, u1, τ (3), specific force (3), gyro (3), R_zz, airborne, landing, saturated, ‖v‖
-(_I_T, _I_DT, _I_U1, _I_TAU, _I_F, _I_G, _I_RZZ, _I_AIR, _I_LAND, _I_SAT, _I_SPEED,
- _N_IN_E) = (0, 1, 2, 3, 6, 9, 12, 13, 14, 15, 16, 17)
+(_I_T, _I_DT, _I_U1, _I_TAU, _I_F, _I_G, _I_RZZ, _I_AIR, _I_LAND, _I_SAT, _I_SPEED, _I_FROM_EST,
+ _N_IN_E) = (0, 1, 2, 3, 6, 9, 12, 13, 14, 15, 16, 17, 18)
+# (_I_FROM_EST set: R_zz and ‖v‖ from the filter's `est` instead, slots `E_*`)
+_IN_E = struct.Struct(f"<{_N_IN_E}d")
 
 
 @helper
@@ -340,9 +348,10 @@ def _delayed(st, dt, u1, tx, ty, tz, dly):
     return st[_S_DLY], st[_S_DLY + 1], st[_S_DLY + 2]
 
 
-@kernel(types.void(VEC, VEC, VEC))
-def _estimator_cycle(inp, prm, st):
-    """One cycle of `ParameterEstimatorReference.update` (§2.3.5) on flat arrays (slots above)."""
+@kernel(types.void(VEC, VEC, VEC, VEC))
+def _estimator_cycle(inp, est, prm, st):
+    """One cycle of `ParameterEstimatorReference.update` (§2.3.5) on flat arrays (slots above;
+    R_zz and ‖v‖ from `inp`, or with _I_FROM_EST from the state filter's `est`)."""
     if st[_S_LOCKED] >= 0.5:
         return
     if inp[_I_LAND] >= 0.5:
@@ -366,12 +375,18 @@ def _estimator_cycle(inp, prm, st):
         st[_S_EKF_LIVE] = 0.0
         return
     wx, wy, wz = inp[_I_G], inp[_I_G + 1], inp[_I_G + 2]
+    if inp[_I_FROM_EST] >= 0.5:
+        rzz = est[E_R + 8]
+        v0, v1, v2 = est[E_V], est[E_V + 1], est[E_V + 2]
+        speed = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    else:
+        rzz, speed = inp[_I_RZZ], inp[_I_SPEED]
     learn = ((t - st[_S_T0] >= prm[_P_T_ON]) and not inp[_I_SAT] >= 0.5
-             and inp[_I_SPEED] <= prm[_P_V_MAX])
+             and speed <= prm[_P_V_MAX])
     mb = prm[_P_M_BASE]
 
     # Mass: normalised gradient on u1 = m a_z,imu with the zero-leakage barrier.
-    if learn and inp[_I_RZZ] >= math.cos(prm[_P_TILT_MAX]):
+    if learn and rzz >= math.cos(prm[_P_TILT_MAX]):
         f = inp[_I_F + 2]
         m = st[_S_M]
         g = lam * prm[_P_M_GAMMA] / (1.0 + f * f)
@@ -509,8 +524,18 @@ class ParameterEstimator(ParameterEstimatorReference):
             return
         inp = self._inp
         _IN_E.pack_into(inp, 0, t, dt, thrust_cmd_total, *torque_cmd, *specific_force_b, *gyro_b,
-                        R[2][2], airborne, landing, saturated, speed)
-        _estimator_cycle(inp, self._prm, self._st)
+                        R[2][2], airborne, landing, saturated, speed, False)
+        _estimator_cycle(inp, _NO_EST, self._prm, self._st)
+        self._sync()
+
+    def cycle(self, t: float, dt: float, thrust_cmd_total: float, torque_cmd, specific_force_b,
+              gyro_b, airborne: bool, landing: bool, saturated: bool, est: np.ndarray) -> None:
+        """`update` with R_zz and ‖v‖ read from the state filter's `est` (the 1 kHz path)."""
+        if self._locked:
+            return
+        _IN_E.pack_into(self._inp, 0, t, dt, thrust_cmd_total, *torque_cmd, *specific_force_b,
+                        *gyro_b, 0.0, airborne, landing, saturated, 0.0, True)
+        _estimator_cycle(self._inp, est, self._prm, self._st)
         self._sync()
 
 
@@ -591,11 +616,20 @@ class StateFilter:
                      [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0])
 
     # the last output (p, v, q, R, ω), as arrays
-    p = property(lambda self: np.array(self._out[0], dtype=float))
-    v = property(lambda self: np.array(self._out[1], dtype=float))
-    q = property(lambda self: np.array(self._out[2], dtype=float))
-    R = property(lambda self: np.array(self._out[3], dtype=float))
-    omega = property(lambda self: np.array(self._out[4], dtype=float))
+    def _last(self, k: int):
+        o = self._out
+        if o is None:                           # after `cycle`: from `est`
+            e = self.est.tolist()
+            o = self._out = (e[E_P:E_P + 3], e[E_V:E_V + 3], e[E_Q:E_Q + 4],
+                             [e[E_R:E_R + 3], e[E_R + 3:E_R + 6], e[E_R + 6:E_R + 9]],
+                             e[E_OMEGA:E_OMEGA + 3])
+        return np.array(o[k], dtype=float)
+
+    p = property(lambda self: self._last(0))
+    v = property(lambda self: self._last(1))
+    q = property(lambda self: self._last(2))
+    R = property(lambda self: self._last(3))
+    omega = property(lambda self: self._last(4))
 
     def update(self, p_meas, v_meas, q_meas, omega_meas, specific_force, gyro, dt: float):
         """One cycle -> (p, v, R, ω) as numpy arrays (world z-up; R body -> world; ω FLU)."""
@@ -609,6 +643,16 @@ class StateFilter:
         f = [[float(c) for c in a] for a in (p_meas, v_meas, q_meas, omega_meas, specific_force, gyro)]
         p, v, R, omega = self.update_lists(*f, dt)
         return np.array(p), np.array(v), np.array(R), np.array(omega)
+
+    def cycle(self, p_meas: list, v_meas: list, q_meas: list, omega_meas: list,
+              specific_force: list, gyro: list, dt: float) -> None:
+        """`update_lists` without building its lists: the 1 kHz path, whose kernels read `est`."""
+        if self.params["SF_ON"] < 0.5 or not self._live or abs(dt - self.dt) > 0.05 * self.dt:
+            self.update_lists(p_meas, v_meas, q_meas, omega_meas, specific_force, gyro, dt)
+            return
+        _MEAS.pack_into(self._meas, 0, *p_meas, *v_meas, *q_meas, *gyro, *specific_force, self.dt)
+        _complementary_step(self._meas, self._st, self._prm)
+        self._out = None                        # (the properties read `est` then)
 
     def update_lists(self, p_meas: list, v_meas: list, q_meas: list, omega_meas: list,
                      specific_force: list, gyro: list, dt: float):
@@ -680,10 +724,7 @@ def complementary_step(p_hat, v_hat, q_hat, p_meas, v_meas, q_meas, gyro, f_imu,
 
 
 _MEAS = struct.Struct("<17d")        # `_complementary_step`'s meas: p, v, q, gyro, f_imu, dt
-#: the filtered state `StateFilter.est` (its kernel's st): p̂, v̂ (world), q̂, R̂ row by row, η̂ =
-#: Z-Y-X Euler angles of R̂ (`outer.euler_zyx`), ω (the gyro); the outer loop's and the MRAC's
-#: kernels read it (`outer._E_*`, `mrac._E_*`, checked in tests/unit/test_mrac.py)
-(E_P, E_V, E_Q, E_R, E_ETA, E_OMEGA, N_EST) = (0, 3, 6, 10, 19, 22, 25)
+
 
 
 @helper

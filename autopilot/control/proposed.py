@@ -51,6 +51,7 @@ from .outer import DEFAULTS as OUTER_DEFAULTS
 from .outer import IN as OUTER_IN
 from .outer import _O_ETAR, _O_U1, OuterLoop, thrust_limits
 from .zmp import DEFAULTS as ZMP_DEFAULTS
+from .zmp import IN as ZMP_IN
 from .zmp import LATCH_KEYS, ZmpAnchoring
 
 __all__ = ["Features", "defaults_for", "DEFAULTS", "TELEMETRY_KEYS", "ZmpMracCascade",
@@ -287,15 +288,15 @@ class ZmpMracCascade:
         if n_legs is None:
             n_legs = int(sw[0]) + int(sw[1]) + int(sw[2]) + int(sw[3])
         f_imu, g_imu = _floats(x.imu.specific_force), _floats(x.imu.gyro)
-        pos, vel, R_f, omega = self._filter(x, f_imu, g_imu)
+        self._filter(x, f_imu, g_imu)
         contact = self._latch(ref.landing, n_legs)
-        m, inertia = self._estimate(x, f_imu, g_imu, R_f, vel, contact, n_legs)
+        m, inertia = self._estimate(x, f_imu, g_imu, contact, n_legs)
         knn = self.mrac.k_nn_eff
         if not contact and self._knn_nominal_airborne:      # Eq. 8's multiplier airborne
             knn = self._z_b
         pd_scale = self.alpha_pd if contact else 1.0        # Alg. 1 line 4 (Remark 1)
-        tzx, tzy, e_pz, hold_vz, fixed = self._anchor(sw, f_imu, g_imu, vel, omega, m, inertia,
-                                                      contact, pd_scale, knn)
+        tzx, tzy, e_pz, hold_vz, fixed = self._anchor(sw, f_imu, g_imu, m, inertia, contact,
+                                                      pd_scale, knn)
         u1_out, eta_ref = self._outer(ref, m, knn, contact, e_pz, hold_vz, pd_scale)
         u_nn3, tx, ty, tz = self._inner(m, inertia, pd_scale, contact)
         u1, tz = self._wrench(u1_out, u_nn3, tz, m, contact, x.dt)
@@ -313,12 +314,12 @@ class ZmpMracCascade:
             tel[k] = 0.0
         return Output(np.zeros(4), tel)
 
-    def _filter(self, x: Inputs, f_imu: list, g_imu: list):
+    def _filter(self, x: Inputs, f_imu: list, g_imu: list) -> None:
         """0. The estimator stream, IMU-aided (`StateFilter`: Table 1's estimator noise is
-        white) -> (p, v, R, ω) as lists."""
+        white) into `StateFilter.est`, which the later stages' kernels read."""
         est = x.est
-        return self.state_filter.update_lists(_floats(est.p), _floats(est.v), _floats(est.q),
-                                              _floats(est.omega), f_imu, g_imu, x.dt)
+        self.state_filter.cycle(_floats(est.p), _floats(est.v), _floats(est.q),
+                                _floats(est.omega), f_imu, g_imu, x.dt)
 
     def _latch(self, landing: bool, n_legs: int) -> bool:
         """1. Contact latch (§2.3.2): a switch edge during `ref.landing` latches the contact
@@ -331,29 +332,27 @@ class ZmpMracCascade:
             self.zmp.end_contact()
         return self.contact
 
-    def _estimate(self, x: Inputs, f_imu, g_imu, R_f, vel, contact: bool, n_legs: int):
-        """1. The parameter estimator (§2.3.5) on the previous cycle's commands -> (m̂, Î)."""
+    def _estimate(self, x: Inputs, f_imu, g_imu, contact: bool, n_legs: int):
+        """1. The parameter estimator (§2.3.5) on the previous cycle's commands, R̂ and ‖v̂‖ from
+        the filter's `est` -> (m̂, Î)."""
         pe = self.estimator
-        if pe.locked:                                       # (a locked estimator reads no input)
-            speed = 0.0
-        else:
-            v0, v1, v2 = vel
-            speed = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)     # (np.dot's sum for 3, same bits)
-        pe.update(x.est.t, x.dt, self._u1_prev, self._tau_prev, f_imu, g_imu, R_f,
-                  (not contact) and n_legs == 0, x.ref.landing, self._sat_prev, speed)
+        pe.cycle(x.est.t, x.dt, self._u1_prev, self._tau_prev, f_imu, g_imu,
+                 (not contact) and n_legs == 0, x.ref.landing, self._sat_prev,
+                 self.state_filter.est)
         return pe.mass, pe.inertia_diag
 
-    def _anchor(self, sw, f_imu, g_imu, vel, omega, m, inertia, contact: bool, pd_scale: float,
-                knn: float):
-        """2. ZMP anchoring, Algorithm 1 (contact phase only) -> (τ_zmp,x, τ_zmp,y, the line-46
-        e_pz override or None, Mode 2's e_vz hold, the hinged rotors or None)."""
+    def _anchor(self, sw, f_imu, g_imu, m, inertia, contact: bool, pd_scale: float, knn: float):
+        """2. ZMP anchoring, Algorithm 1 (contact phase only; v̂, ω from the filter's `est`)
+        -> (τ_zmp,x, τ_zmp,y, the line-46 e_pz override or None, Mode 2's e_vz hold, the hinged
+        rotors or None)."""
         if not contact:
             return 0.0, 0.0, None, False, None
-        p = self.p
+        p, z = self.p, self.zmp
         kp_in = p["KP_IN"]
-        return self.zmp.step(sw, f_imu, g_imu, vel, omega, m, inertia, self._u1_prev,
-                             self._tau_prev[0], self._tau_prev[1], kp_in, kp_in, p["A_MAX_DN"],
-                             p["G_EST"], p["KP_OUT_Z"] * pd_scale, knn)
+        ZMP_IN.pack_into(z.inp, 0, *sw, *f_imu, *g_imu, m, *inertia, self._u1_prev,
+                         self._tau_prev[0], self._tau_prev[1], kp_in, kp_in, p["A_MAX_DN"],
+                         p["G_EST"], p["KP_OUT_Z"] * pd_scale, knn)
+        return z.cycle(self.state_filter.est)
 
     def _outer(self, ref, m: float, knn: float, contact: bool, e_pz, hold_vz: bool,
                pd_scale: float):

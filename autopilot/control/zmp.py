@@ -411,10 +411,12 @@ class ZmpAnchoringReference:
 # The compiled cycle (`ZmpAnchoring`): the functions above, restated for the kernel (a kernel
 # calls helpers of its own file only; tests/unit/test_zmp.py checks it against the reference)
 # --------------------------------------------------------------------------------------------
-# `inp`: switches (4), specific force (3), gyro (3), v (3), ω (3), m̂, Î (3), ΣF, τ_x, τ_y in
-# force, K_pφ, K_pθ, a_max^-, ĝ, K_pz, K_nn_eff
-(_I_SW, _I_F, _I_G, _I_V, _I_W, _I_M, _I_I, _I_FT, _I_TX, _I_TY, _I_KPP, _I_KPT, _I_ADN, _I_GEST,
- _I_KPZ, _I_KNN, N_IN) = (0, 4, 7, 10, 13, 16, 17, 20, 21, 22, 23, 24, 25, 26, 27, 28, 29)
+# `inp`: switches (4), specific force (3), gyro (3), m̂, Î (3), ΣF, τ_x, τ_y in force, K_pφ,
+# K_pθ, a_max^-, ĝ, K_pz, K_nn_eff
+(_I_SW, _I_F, _I_G, _I_M, _I_I, _I_FT, _I_TX, _I_TY, _I_KPP, _I_KPT, _I_ADN, _I_GEST, _I_KPZ,
+ _I_KNN, N_IN) = (0, 4, 7, 10, 11, 14, 15, 16, 17, 18, 19, 20, 21, 22, 23)
+# `est`, the state estimate (`estimation.StateFilter.est`): v (world), ω (line 33)
+(_E_V, _E_OMEGA, N_EST) = (3, 22, 25)
 IN = struct.Struct(f"<{N_IN}d")         # packs `inp`
 # `prm`
 (_P_EPS, _P_BETA, _P_ALPHA, _P_GBASE, _P_GBOOST, _P_KINV, _P_KDD, _P_KKIN, _P_CBASE, _P_CMAX,
@@ -514,8 +516,8 @@ def _k_zmp_error(x, y, vx, vy, l, prm):
     return ex, ey, dx, dy, d_norm, s_raw, g
 
 
-@kernel(types.void(VEC, VEC, VEC, VEC))
-def _zmp_cycle(inp, prm, st, out):
+@kernel(types.void(VEC, VEC, VEC, VEC, VEC))
+def _zmp_cycle(inp, est, prm, st, out):
     """One cycle of `ZmpAnchoringReference.step` (Eq. 5-6, the FHAN, Algorithm 1) on flat
     arrays (slots above)."""
     n_legs = 0
@@ -567,8 +569,10 @@ def _zmp_cycle(inp, prm, st, out):
         if n_legs >= 1:                                 # line 32, `zmp_restoring_torque`
             k = mass * l
             tzx, tzy = -ey * inp[_I_KPP] * k, ex * inp[_I_KPT] * k
-        v2 = inp[_I_V] * inp[_I_V] + inp[_I_V + 1] * inp[_I_V + 1] + inp[_I_V + 2] * inp[_I_V + 2]
-        w2 = inp[_I_W] * inp[_I_W] + inp[_I_W + 1] * inp[_I_W + 1] + inp[_I_W + 2] * inp[_I_W + 2]
+        u0, u1, u2 = est[_E_V], est[_E_V + 1], est[_E_V + 2]                # v (line 33)
+        w0, w1, w2_ = est[_E_OMEGA], est[_E_OMEGA + 1], est[_E_OMEGA + 2]   # ω
+        v2 = u0 * u0 + u1 * u1 + u2 * u2
+        w2 = w0 * w0 + w1 * w1 + w2_ * w2_
         ek = (v2 + w2) * prm[_P_KKIN]                   # `kinetic_shock_compressor`
         c_dyn = prm[_P_CBASE] if ek < 1.0 else prm[_P_CBASE] * math.sqrt(math.sqrt(ek))
         c_dyn = c_dyn if c_dyn < prm[_P_CMAX] else prm[_P_CMAX]
@@ -601,6 +605,7 @@ class ZmpAnchoring(ZmpAnchoringReference):
 
     def __init__(self, af: Airframe, params: dict, phase_latch: bool = True, dt: float = 1e-3):
         self.inp = np.zeros(N_IN)
+        self._est = np.zeros(N_EST)                     # `step`'s v, ω
         self.out = np.zeros(N_OUT)
         self._prm = np.zeros(_N_PRM)
         self._st = np.zeros(_N_ST)
@@ -620,9 +625,10 @@ class ZmpAnchoring(ZmpAnchoringReference):
         self._st[:] = 0.0
         self._st[_S_FIXED:_S_FIXED + 4] = math.nan
 
-    def cycle(self) -> tuple:
-        """One cycle from `inp` -> (τ_zmp,x, τ_zmp,y, e_pz, hold_vz, fixed or None)."""
-        _zmp_cycle(self.inp, self._prm, self._st, self.out)
+    def cycle(self, est: np.ndarray) -> tuple:
+        """One cycle from `inp` and the state estimate `est` (slots `_I_*`, `_E_*`)
+        -> (τ_zmp,x, τ_zmp,y, e_pz, hold_vz, fixed or None)."""
+        _zmp_cycle(self.inp, est, self._prm, self._st, self.out)
         st = self._st
         (self.x_raw, self.y_raw, self.f_z, self.x_zmp, self.y_zmp, self.vx_zmp, self.vy_zmp,
          self.d_x, self.d_y, self.d_norm, self.s_raw, self.g_zmp, self.e_x, self.e_y, mode, n_legs,
@@ -641,7 +647,8 @@ class ZmpAnchoring(ZmpAnchoringReference):
              kp_phi: float, kp_theta: float, a_max_dn: float, g_est: float, kp_z: float,
              k_nn_eff: float):
         """`ZmpAnchoringReference.step` through the kernel (same arguments and results)."""
-        IN.pack_into(self.inp, 0, *switches, *specific_force, *gyro, *v, *omega, mass, *inertia,
-                     thrust_total, tau_thrust_x, tau_thrust_y, kp_phi, kp_theta, a_max_dn, g_est,
-                     kp_z, k_nn_eff)
-        return self.cycle()
+        IN.pack_into(self.inp, 0, *switches, *specific_force, *gyro, mass, *inertia, thrust_total,
+                     tau_thrust_x, tau_thrust_y, kp_phi, kp_theta, a_max_dn, g_est, kp_z, k_nn_eff)
+        est = self._est
+        est[_E_V:_E_V + 3], est[_E_OMEGA:_E_OMEGA + 3] = v, omega
+        return self.cycle(est)

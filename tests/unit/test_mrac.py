@@ -253,10 +253,15 @@ def test_the_outer_loops_out_array_is_the_mracs_ref_layout():
 
 
 def test_the_kernels_read_the_state_filters_estimate_layout():
-    """The outer loop's and the MRAC's kernels read `StateFilter.est`: their slots must agree."""
+    """The outer loop's, the MRAC's and the anchoring's kernels read `StateFilter.est`: their
+    slots must agree."""
     from autopilot.control import estimation, mrac, outer
 
     assert (outer._E_P, outer._E_V, outer._E_ETA, outer.N_EST) == (
         estimation.E_P, estimation.E_V, estimation.E_ETA, estimation.N_EST)
     assert (mrac._E_ETA, mrac._E_OMEGA, mrac.N_EST) == (
         estimation.E_ETA, estimation.E_OMEGA, estimation.N_EST)
+    from autopilot.control import zmp
+
+    assert (zmp._E_V, zmp._E_OMEGA, zmp.N_EST) == (estimation.E_V, estimation.E_OMEGA,
+                                                   estimation.N_EST)
