@@ -120,6 +120,10 @@ def test_named_probes_are_denied_with_an_ack(gcs_end):
     """The issue's probes: COMMAND_LONG 300 with NaN, 176 with inf, PARAM_SET CTRL_VARIANT NaN."""
     link, ground, box = gcs_end
     dest = local(link.link.port)
+    time.sleep(0.1)
+    while link.link.wait(0.05):              # what the fuzz above may have left in the socket
+        link.poll()
+    _drain(ground, 0.1)
     before = link.edge.rejected
     for cmd, p in ((300, [math.nan] + [0.0] * 6), (176, [1.0, math.inf] + [0.0] * 5)):
         ground.send([d.MAVLink_command_long_message(1, 1, cmd, 0, *p)], dest)
@@ -198,6 +202,9 @@ def test_the_hil_client_flies_only_finite_samples_and_answers_finitely(hil_end, 
 def test_a_stranger_on_the_hil_link_is_not_heard(hil_end):
     """Pinned peer: a valid sample and a reset from another address are dropped, counted."""
     client, vehicle, stranger = hil_end
+    time.sleep(0.1)
+    while client.link.wait(0.05):            # what the fuzz above may have left in the socket
+        client.poll()
     q = (1.0, 0.0, 0.0, 0.0)
     n = client.link.dropped["stranger"]
     stranger.send_raw(_sample_frames(stranger.mav, 5, (0, 0, -9.8), (0, 0, 0), (0, 0, 0), q, (0, 0, 0),
@@ -265,6 +272,10 @@ def test_the_vehicle_applies_only_finite_commands_in_range(vehicle_end, inputs):
 
 def test_a_nan_command_is_held_and_counted(vehicle_end):
     v, pilot = vehicle_end
+    time.sleep(0.1)
+    while v.link.wait(0.05):                 # what the fuzz above may have left in the socket
+        for m in v._receive():
+            pass
     v._sent_us = 10**6
     v.command = np.full(4, 0.3)
     n = v.rejected
