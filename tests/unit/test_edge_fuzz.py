@@ -279,11 +279,13 @@ def test_a_nan_command_is_held_and_counted(vehicle_end):
     v._sent_us = 10**6
     v.command = np.full(4, 0.3)
     n = v.rejected
-    pilot.send([d.MAVLink_hil_actuator_controls_message(5, [math.nan] * 16, 0, 0)], local(v.ports.hil))
-    v.link.wait(0.5)
-    for m in v._receive():
-        v._queue(m)
-    assert v.rejected == n + 1 and (v.command == 0.3).all()
+    end = time.monotonic() + 5.0
+    while v.rejected == n and time.monotonic() < end:
+        pilot.send([d.MAVLink_hil_actuator_controls_message(5, [math.nan] * 16, 0, 0)], local(v.ports.hil))
+        v.link.wait(0.5)
+        for m in v._receive():
+            v._queue(m)
+    assert v.rejected == n + 1 and (v.command == 0.3).all() and not v.delay._due
 
 
 def test_arming_after_a_reset_takes_the_reset_worlds_reference(instance):
