@@ -284,8 +284,6 @@ def test_a_nan_command_is_held_and_counted(vehicle_end):
             pass
     v._sent_us = 10**6
     v.command = np.full(4, 0.3)
-    while v.link.wait(0.05):                          # what earlier tests left in the socket
-        v._receive()
     n = v.rejected
     end = time.monotonic() + 5.0
     while v.rejected == n and time.monotonic() < end:
