@@ -37,7 +37,7 @@ from .client import GroundStation, LinkError
 from .events import EpisodeEvents
 from .recorder import Recorder, unused_path
 
-STARTUP_TIMEOUT_S = 30.0
+STARTUP_TIMEOUT_S = 60.0
 # No truth sample (or no HEARTBEAT) for this long while flying: the stack is gone or hung. A
 # process that dies is seen at once (its exit), and each process reports a dead peer itself
 # within 1.5 s (landing_contract.liveness); this is for a stack that hangs without dying, so it

@@ -15,7 +15,7 @@ import time
 
 STALL_S = 0.5
 PEER_TIMEOUT_S = 1.5        # a peer silent on the HIL link this long (wall time) is declared gone
-STARTUP_GRACE_S = 20.0      # the time a peer may take to appear at all
+STARTUP_GRACE_S = 60.0      # the time a peer may take to appear at all (a cold numba cache)
 
 
 class PeerClock:
