@@ -61,7 +61,9 @@ class Autopilot:
         self.gcs = GcsLink(ports, self.modes, self.params)
         self.gcs.on_arm = self._on_arm
         self.gcs.on_disarm = self._on_disarm
-        self.gcs.defer_prearm = self.lockstep
+        # before its first sample (lockstep, or a real-time world paused before this process
+        # heard its reset) an arming is checked on that sample, before the controller runs
+        self.gcs.defer_prearm = True
         self.session = bus.open_session(ports, "autopilot")
         self.pub = bus.Publisher(self.session, ports.instance, "autopilot")
         self.t = 0.0

@@ -103,7 +103,8 @@ def open_new(path: Path):
 class Recorder:
     def __init__(self, ports: Ports, path: Path, session=None, gated: bool = False,
                  on_episode: Callable[[dict], None] | None = None):
-        """gated: record from the next episode's start on (expect_episode, from the first sample);
+        """gated: record nothing until `expect_episode` names the episode running now, then from
+        the next one's start on;
         on_episode: called with each episode event recorded (gcs/events.py)."""
         self.ports = ports
         self._f, self.path = open_new(Path(path))
@@ -136,7 +137,7 @@ class Recorder:
         self._next_scene = 0.0
         self._gate: dict[str, int] | None = {} if gated else None     # see expect_episode
         self._before: dict[str, int] = {}
-        self._gate_after = -1
+        self._gate_after = math.inf if gated else -1   # no start opens the gate before it is named
         self.own_session = session is None
         self.session = session or bus.open_session(ports, "recorder")
         self._sub = bus.subscribe_all(self.session, ports.instance, self._on_sample)
@@ -234,11 +235,16 @@ class Recorder:
                 if (suffix == "vehicle/episode" and sample.get("event") == "start"
                         and int(sample.get("episode", 0)) > self._gate_after):
                     self._before, self._gate = self._gate, None
+                    self._before.pop(suffix, None)        # its stream restarts with this event
                 else:
                     self._gate[suffix] = max(self._gate.get(suffix, -1), seq)
                     return
-            elif seq <= self._before.get(suffix, -1):
-                return
+            elif suffix in self._before:
+                # every key is numbered from 0 again at an episode (bus.Publisher.restart): a
+                # number past the last one before the start is the old episode's, arriving late
+                if seq > self._before[suffix]:
+                    return
+                del self._before[suffix]
             last = self.last_seq.get(suffix, seq - 1)      # a stream may be joined mid-way
             if seq <= last:                                # or restarted (a new episode)
                 last = seq - 1
