@@ -89,9 +89,13 @@ class LuGre:
         plane's tangent basis [m/s]; f_n: (n_legs,) normal force λ_n [N] (≤ 0: no contact,
         the bristle relaxes to 0). The force is the step average of −λ_t (it opposes slip).
         """
-        p = self.p
         vs = v_t.tolist() if hasattr(v_t, "tolist") else v_t
         fn = f_n.tolist() if hasattr(f_n, "tolist") else f_n
+        return np.array(self.step_list(vs, fn, dt))
+
+    def step_list(self, vs, fn, dt: float) -> list:
+        """`step` on plain floats: vs a sequence of (v_x, v_y), fn of λ_n; a list of (f_x, f_y)."""
+        p = self.p
         s0, s1, s2 = p.sigma0, p.sigma1, p.sigma2
         mu_k, dmu, inv_vs = p.mu_k, p.mu_s - p.mu_k, 1.0 / p.v_s
         m_d = p.damping_mass

@@ -62,6 +62,8 @@ EFFECTS = PLANT_EFFECTS
 # Table 1 (corrected): surface contact stiffness [N/m] and damping [N s/m]
 SURFACE_COMPLIANCE = {"high": (20_000.0, 546.0), "low": (20_000.0, 700.0)}
 VEHICLE_GROUP = 8            # collision group of the vehicle, so ground-effect rays skip it
+FRICTION_REACH = 0.25        # [m] AABB gap beyond which no contact can form in one step (> Bullet's
+                             # 0.02 m breaking threshold + 1 ms at 200 m/s)
 ESTIMATOR_DELAY = 2e-3       # §3.1.1: the estimator stream is delayed like the IMU
 
 
@@ -263,10 +265,13 @@ class VehicleModel:
         self.omega = np.zeros(4)
         self.thrust = np.zeros(4)
         self._legs_b = af.leg_positions()
+        self._legs_list = np.asarray(self._legs_b, dtype=float).tolist()
         self._hubs_b = af.rotor_positions()
         self._zmp_depth = contact_plane_depth(af)    # the leg plane of Eq. A22, where the feet touch
         self.zmp = None
         self.mu_lugre = None
+        self._mu_set = None                                # the friction Bullet holds for the body
+        self.friction_reach = FRICTION_REACH
         a = self.aero.rec
         a["ge_on"], a["h_floor_over_r"], a["esc_on"] = self.ge.enabled, self.ge.h_floor_over_r, self.esc is not None
         self._no_esc = (np.zeros(1, sk.ESC), np.zeros((4, 2)), np.zeros(1), np.zeros((0, 4)), np.zeros(0))
@@ -300,6 +305,8 @@ class VehicleModel:
         pb.setCollisionFilterGroupMask(w.body, -1, VEHICLE_GROUP, -1, physicsClientId=c)
         t = w.platform_R
         self._t1, self._t2, self._n = t[:, 0].copy(), t[:, 1].copy(), t[:, 2].copy()
+        self._t12 = np.ascontiguousarray(np.column_stack((self._t1, self._t2)))
+        self._platform_aabb = pb.getAABB(w.platform, physicsClientId=c)
 
     # -- state --------------------------------------------------------------------------------
     def _snapshot(self, t: float, prev: State | None) -> State:
@@ -395,6 +402,8 @@ class VehicleModel:
         world = self.world
         world.apply_wrench(res[out["force"]].tolist(), res[out["torque"]].tolist(),
                            s.vec[sk.STATE_SLICES["com"]].tolist(), s.R)
+        if self.lugre is not None:
+            self._sync_friction()
         world.step()
         self.state = self._snapshot(s.t + self.dt, s)
         if self.lugre is not None:
@@ -421,6 +430,56 @@ class VehicleModel:
         mass is beyond what a 1 ms explicit coupling can carry, and an impact's one-step
         normal impulse would turn into a tangential kick on the next step.
         """
+        v_arr = self._foot_slip(s)
+        v_t = v_arr.tolist()
+        f_n = s.contacts.f_platform.tolist()               # λ_n,i of the last solve [N]
+        f_t = self.lugre.step_list(v_t, f_n, self.dt)      # unloaded feet: ζ_i = 0, no force
+        load = ft = 0.0
+        speed = 0.0
+        loaded = False
+        for i in range(4):
+            if f_n[i] > 0.0:
+                loaded = True
+                load += f_n[i]
+                ft += math.hypot(*f_t[i])
+                speed = max(speed, math.hypot(*v_t[i]))
+        if loaded:
+            mu = min(ft / load, self._mu_cap(speed))
+        else:                                              # nothing loaded: the next touch meets
+            speed = float(np.max(np.hypot(v_arr[:, 0], v_arr[:, 1])))   # a fresh bristle, ζ = 0
+            mu = min(self._mu_cap(speed), (self.lugre.p.sigma1 + self.lugre.p.sigma2) * speed)
+        self.mu_lugre = mu
+
+    def _foot_slip(self, s: State) -> np.ndarray:
+        """Each foot's velocity v + ω × (f_i − p) in the platform's tangent basis (t1, t2),
+        (4, 2): the numpy operations of `_apply_lugre_reference`, elementwise on all feet."""
+        ox, oy, oz = s.R @ s.w                             # ω in the world frame
+        r = (s.p + self._legs_b @ s.R.T) - s.p             # foot positions relative to p
+        rx, ry, rz = r[:, 0], r[:, 1], r[:, 2]
+        c = np.empty((4, 3))
+        c[:, 0], c[:, 1], c[:, 2] = oy * rz - oz * ry, oz * rx - ox * rz, ox * ry - oy * rx
+        return (s.v + c) @ self._t12                       # per row the same dot products
+
+    def _sync_friction(self) -> None:
+        """Hand the LuGre bound to Bullet before a solve that may use it: only when it changed
+        since it was last set, and only when the vehicle's AABB is within FRICTION_REACH of
+        the platform or the ground (`friction_reach`; farther, the next solve has no contact, so the body's
+        friction is not read; it is set on the first step that comes near)."""
+        mu = self.mu_lugre
+        if mu is None or mu == self._mu_set:
+            return
+        w = self.world
+        lo, hi = pb.getAABB(w.body, physicsClientId=w.cid)
+        m = self.friction_reach
+        plo, phi = self._platform_aabb
+        near = lo[2] < m or all(lo[k] < phi[k] + m and hi[k] > plo[k] - m for k in range(3))
+        if near:
+            pb.changeDynamics(w.body, -1, lateralFriction=mu, physicsClientId=w.cid)
+            self._mu_set = mu
+
+    def _apply_lugre_reference(self, s: State) -> float:
+        """`_apply_lugre` in its numpy form (the bound only; Bullet is not told): the twin the
+        tests hold it to."""
         f_n = s.contacts.f_platform                        # λ_n,i of the last solve [N]
         w_world = s.R @ s.w
         feet = s.p + self._legs_b @ s.R.T
@@ -438,8 +497,7 @@ class VehicleModel:
         else:                                              # nothing loaded: the next touch meets
             speed = float(np.max(np.hypot(v_t[:, 0], v_t[:, 1])))   # a fresh bristle, ζ = 0,
             mu = min(self._mu_cap(speed), (self.lugre.p.sigma1 + self.lugre.p.sigma2) * speed)
-        self.mu_lugre = mu
-        pb.changeDynamics(self.world.body, -1, lateralFriction=mu, physicsClientId=self.world.cid)
+        return mu
 
     def _mu_cap(self, speed: float) -> float:
         """Coulomb ceiling of the LuGre coefficient: μ_s plus the viscous part."""

@@ -77,6 +77,72 @@ class Contacts:
     body_contact: bool           # the airframe (not a foot) touches something
 
 
+def sort_contacts_reference(points, R: np.ndarray, p: np.ndarray, legs_b: np.ndarray,
+                            tol: float, ground: int, platform: int) -> Contacts:
+    """Bullet's contact points (getContactPoints rows: [2] the other body, [5] the point on
+    the vehicle, [9] the normal force) sorted onto the feet: a point within `tol` of a foot
+    centre (body frame) loads the nearest foot; any other point is an airframe contact."""
+    legs_b = np.asarray(legs_b, dtype=float)
+    f_n = np.zeros(4)
+    f_platform = np.zeros(4)
+    on_platform = 0
+    on_ground = False
+    body_contact = False
+    for cp in points:
+        other, pos_a, fn = cp[2], cp[5], cp[9]
+        pb_body = R.T @ (np.asarray(pos_a) - p)
+        d = np.linalg.norm(legs_b - pb_body, axis=1)
+        i = int(np.argmin(d))
+        is_foot = d[i] < tol
+        if other == ground:
+            on_ground = True
+        if not is_foot:
+            body_contact = True
+            continue
+        f_n[i] += fn
+        if other == platform:
+            on_platform |= 1 << i
+            f_platform[i] += fn
+    return Contacts(f_n, f_platform, on_platform, on_ground, body_contact)
+
+
+def sort_contacts(points, R: np.ndarray, p: np.ndarray, legs_b: list, tol: float,
+                  ground: int, platform: int) -> Contacts:
+    """`sort_contacts_reference` in plain floats (legs_b as nested lists): the same sums of
+    the same normal forces in the same order; the nearest foot by squared distance."""
+    f_n = [0.0, 0.0, 0.0, 0.0]
+    f_pl = [0.0, 0.0, 0.0, 0.0]
+    on_platform = 0
+    on_ground = False
+    body_contact = False
+    if points:
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+        px, py, pz = p.tolist()
+        tol2 = tol * tol
+        for cp in points:
+            other, (ax, ay, az), fn = cp[2], cp[5], cp[9]
+            dx, dy, dz = ax - px, ay - py, az - pz
+            bx = r00 * dx + r10 * dy + r20 * dz              # Rᵀ (a − p)
+            by = r01 * dx + r11 * dy + r21 * dz
+            bz = r02 * dx + r12 * dy + r22 * dz
+            i, d2 = 0, math.inf
+            for j, (lx, ly, lz) in enumerate(legs_b):
+                ex, ey, ez = lx - bx, ly - by, lz - bz
+                e2 = ex * ex + ey * ey + ez * ez
+                if e2 < d2:
+                    i, d2 = j, e2
+            if other == ground:
+                on_ground = True
+            if not d2 < tol2:
+                body_contact = True
+                continue
+            f_n[i] += fn
+            if other == platform:
+                on_platform |= 1 << i
+                f_pl[i] += fn
+    return Contacts(np.array(f_n), np.array(f_pl), on_platform, on_ground, body_contact)
+
+
 def rot(q_xyzw) -> np.ndarray:
     x, y, z, w = q_xyzw
     return quat_to_matrix((w, x, y, z))
@@ -151,6 +217,7 @@ class World:
                           restitution=1.0, rollingFriction=0.0, spinningFriction=0.0,
                           linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
         self._legs_b = legs
+        self._legs_b_list = np.asarray(legs, dtype=float).tolist()
         self._com_b = np.asarray(pl.com_offset, dtype=float)
         self._inv_inertia_b = np.linalg.inv(pl.inertia)     # about the true CoM, body axes
         self._rotors_b = af.rotor_positions()
@@ -195,28 +262,11 @@ class World:
         self.set_pose(p, R)
 
     def contacts(self, R: np.ndarray, p: np.ndarray) -> Contacts:
-        f_n = np.zeros(4)
-        f_platform = np.zeros(4)
-        on_platform = 0
-        on_ground = False
-        body_contact = False
-        tol = self.af.leg_radius * 1.5
-        for cp in pb.getContactPoints(bodyA=self.body, physicsClientId=self.cid):
-            other, pos_a, fn = cp[2], cp[5], cp[9]
-            pb_body = R.T @ (np.asarray(pos_a) - p)
-            d = np.linalg.norm(self._legs_b - pb_body, axis=1)
-            i = int(np.argmin(d))
-            is_foot = d[i] < tol
-            if other == self.ground:
-                on_ground = True
-            if not is_foot:
-                body_contact = True
-                continue
-            f_n[i] += fn
-            if other == self.platform:
-                on_platform |= 1 << i
-                f_platform[i] += fn
-        return Contacts(f_n, f_platform, on_platform, on_ground, body_contact)
+        """The last solve's contact points sorted onto the feet (`sort_contacts`, plain floats;
+        twin: `sort_contacts_reference`)."""
+        pts = pb.getContactPoints(bodyA=self.body, physicsClientId=self.cid)
+        return sort_contacts(pts, R, p, self._legs_b_list, self.af.leg_radius * 1.5,
+                             self.ground, self.platform)
 
     # -- stepping -----------------------------------------------------------------------------
     def apply_rotor_wrench(self, thrust: np.ndarray, yaw_torque: np.ndarray, R: np.ndarray,

@@ -1,0 +1,107 @@
+"""The float forms of the vehicle step's contact sorting and LuGre bound against their numpy
+twins (same operations, so bit-identical), and the friction hand-over to Bullet, which skips
+unchanged or unreadable bounds, against setting it every step."""
+import copy
+import math
+from dataclasses import replace
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from landing_contract.airframe import NOMINAL, command_from_speed
+from landing_contract.linalg import quat_to_matrix
+from landing_contract.scenario import defaults, merge
+from sitl.plant import VehicleModel
+from sitl.world import Contacts, sort_contacts, sort_contacts_reference
+
+FAST = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+LEGS = np.asarray(NOMINAL.leg_positions(), dtype=float)
+f = st.floats(-1.0, 1.0)
+quat = st.tuples(f, f, f, f).filter(lambda q: sum(x * x for x in q) > 1e-3)
+point = st.tuples(st.sampled_from([0, 1, 2, 7]), st.integers(0, 3), st.tuples(f, f, f),
+                  st.floats(0.0, 50.0), st.floats(0.0, 0.2))
+
+
+def rotation(q) -> np.ndarray:
+    q = np.asarray(q) / math.sqrt(sum(x * x for x in q))
+    return quat_to_matrix(tuple(q))
+
+
+def same(a: Contacts, b: Contacts) -> bool:
+    return (a.f_n.tobytes() == b.f_n.tobytes() and a.f_platform.tobytes() == b.f_platform.tobytes()
+            and (a.on_platform, a.on_ground, a.body_contact) == (b.on_platform, b.on_ground,
+                                                                 b.body_contact))
+
+
+@FAST
+@given(q=quat, p=st.tuples(f, f, f), pts=st.lists(point, max_size=12))
+def test_sort_contacts_is_its_reference(q, p, pts):
+    R, p = rotation(q), np.array(p) * 5.0
+    tol = NOMINAL.leg_radius * 1.5
+    rows = []
+    for other, leg, off, fn, scale in pts:     # near a foot or anywhere on the airframe
+        pos = p + R @ (LEGS[leg] + scale * np.array(off))
+        rows.append((0, 0, other, -1, -1, tuple(pos.tolist()), (0, 0, 0), (0, 0, 1), 0.0, fn))
+    a = sort_contacts(rows, R, p, LEGS.tolist(), tol, 1, 2)
+    b = sort_contacts_reference(rows, R, p, LEGS, tol, 1, 2)
+    # the two find the nearest foot by d² and d: a point within rounding of a tie or of the
+    # tolerance may fall either way; away from those they sort identically
+    ambiguous = any(abs(x[0] - tol) < 1e-12 or abs(x[1] - x[0]) < 1e-12 for x in
+                    (np.sort(np.linalg.norm(LEGS - R.T @ (np.asarray(r[5]) - p), axis=1)) for r in rows))
+    assert ambiguous or same(a, b)
+
+
+def model(friction="high") -> VehicleModel:
+    return VehicleModel(merge(defaults(), {"world": {"incline_deg": 10.0, "friction": friction},
+                                           "seed": 1}))
+
+
+M = model()
+
+
+@FAST
+@given(q=quat, w=st.tuples(f, f, f), v=st.tuples(f, f, f),
+       fn=st.lists(st.one_of(st.just(0.0), st.floats(-1.0, 30.0)), min_size=4, max_size=4),
+       z=st.lists(st.tuples(f, f), min_size=4, max_size=4), scale=st.sampled_from([1e-4, 0.1, 3.0]))
+def test_lugre_bound_is_its_reference(q, w, v, fn, z, scale):
+    s = M.state
+    c = replace(s.contacts, f_platform=np.array(fn))
+    st_ = replace(s, R=rotation(q), w=np.array(w) * 10 * scale, v=np.array(v) * scale, contacts=c)
+    M.lugre._z = [[zx * 1e-4, zy * 1e-4] for zx, zy in z]
+    ref = copy.deepcopy(M.lugre)
+    fast = M.lugre
+    M._apply_lugre(st_)
+    M.lugre = ref
+    mu = M._apply_lugre_reference(st_)
+    M.lugre = fast
+    assert M.mu_lugre == mu or (math.isnan(mu) and math.isnan(M.mu_lugre))
+    assert fast.bristle.tobytes() == ref.bristle.tobytes()
+
+
+def test_lazy_friction_hand_over_flies_the_same_as_setting_it_every_step():
+    """Drop from 1.5 m over the incline onto it, then rest under reverse thrust: skipping
+    the friction while far from any surface changes no bit of the flight."""
+    runs = []
+    for reach in (None, math.inf):
+        m = model()
+        if reach is not None:
+            m.friction_reach = reach
+        w = m.world
+        w.set_pose(w.top_center + w.normal * 1.5, w.platform_R)
+        m.state = m._snapshot(m.state.t, None)
+        omega = math.sqrt(NOMINAL.mass * 9.81 / 4 / NOMINAL.k_b)
+        rows, set_every = [], 0
+        for k in range(1400):
+            u = (command_from_speed(np.full(4, omega * 0.97), NOMINAL) if k < 700
+                 else np.full(4, -1.0))
+            m.sense()
+            mu_before = m.mu_lugre
+            m.step(u, True)
+            rows.append(np.concatenate([m.state.vec, m.state.contacts.f_platform]))
+            set_every += m._mu_set == mu_before           # Bullet holds the last bound
+        assert any(r[-4:].sum() > 0 for r in rows)          # it did land
+        runs.append((np.array(rows), set_every))
+        m.close()
+    (lazy, n_lazy), (every, n_every) = runs
+    assert n_lazy < n_every == 1400                         # the lazy run skipped some steps
+    assert lazy.tobytes() == every.tobytes()
