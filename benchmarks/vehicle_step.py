@@ -101,7 +101,7 @@ def parts(steps: int) -> list[tuple[str, float]]:
     u = np.full(4, -1.0)
     for _ in range(300):
         m.sense(), m.step(u, True)
-    s, w, pl = m.state, m.world, m.world.plant
+    s, w = m.state, m.world
     raw, vec, res = np.empty(13), np.empty(sk.STATE_SIZE), np.empty(sk.ROTOR_SIZE)
     esc = m.esc
     com = s.vec[sk.STATE_SLICES["com"]].tolist()
@@ -118,11 +118,12 @@ def parts(steps: int) -> list[tuple[str, float]]:
         ("rotor_step kernel", lambda: sk.rotor_step(u, True, s.vec, esc.rec, esc.hist, esc.ar, esc.ring,
                                                     esc.normals, m.aero.rec, m.dt, res)),
         ("apply_wrench (3 PyBullet calls)", lambda: w.apply_wrench(res[16:19].tolist(), res[19:22].tolist(), com, s.R)),
-        ("LuGre (_apply_lugre)", lambda: m._apply_lugre(s)),
+        ("LuGre bound (_apply_lugre)", lambda: m._apply_lugre(s)),
+        ("  friction to Bullet (changed)", lambda: (setattr(m, "_mu_set", None), m._sync_friction())),
         ("sense()", m.sense),
         ("  IMU", lambda: m.imu.sample(s.f_b, s.w, m.dt)),
         ("  estimator noise", lambda: m.estimator.sample(s.p, s.v, s.q, s.w)),
-        ("  true ZMP", lambda: true_zmp(pl.mass, pl.inertia, pl.com_offset, s.w, s.w_dot, s.f_b, m.thrust,
+        ("  true ZMP", lambda: true_zmp(*m._zmp_body, s.w, s.w_dot, s.f_b, m.thrust,
                                         m.airframe.arm, m.airframe.h_com)),
     ]
     out, clock = [], time.perf_counter

@@ -267,7 +267,10 @@ class VehicleModel:
         self._legs_b = af.leg_positions()
         self._legs_list = np.asarray(self._legs_b, dtype=float).tolist()
         self._hubs_b = af.rotor_positions()
-        self._zmp_depth = contact_plane_depth(af)    # the leg plane of Eq. A22, where the feet touch
+        self._zmp_depth = contact_plane_depth(af)
+        pl = self.world.plant                        # the true body, as floats for Eq. A20–A22
+        self._zmp_body = (float(pl.mass), np.asarray(pl.inertia, dtype=float).tolist(),
+                          np.asarray(pl.com_offset, dtype=float).tolist())    # the leg plane of Eq. A22, where the feet touch
         self.zmp = None
         self.mu_lugre = None
         self._mu_set = None                                # the friction Bullet holds for the body
@@ -335,8 +338,9 @@ class VehicleModel:
         self._est_last = (pe, ve, qe, we)
         p0, p1, p2, p3 = self.switches.update(s.contacts.f_n)
         bits = p0 | p1 << 1 | p2 << 2 | p3 << 3
-        self.zmp = true_zmp(self.world.plant.mass, self.world.plant.inertia, self.world.plant.com_offset,
-                            s.w, s.w_dot, f_true, self.thrust, self.airframe.arm, self._zmp_depth)
+        mass, inertia, com = self._zmp_body
+        self.zmp = true_zmp(mass, inertia, com, s.w, s.w_dot, f_true, self.thrust, self.airframe.arm,
+                            self._zmp_depth)
         return SensorSample(int(round(s.t * 1e6)), acc, gyro, pe, qe, ve, we, bits)
 
     _est_last = (np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
@@ -433,6 +437,11 @@ class VehicleModel:
         v_arr = self._foot_slip(s)
         v_t = v_arr.tolist()
         f_n = s.contacts.f_platform.tolist()               # λ_n,i of the last solve [N]
+        if all(f <= 0.0 for f in f_n):                     # free: every bristle relaxes to 0,
+            self.lugre.reset()                             # as LuGre.step would set it
+            speed = float(np.max(np.hypot(v_arr[:, 0], v_arr[:, 1])))
+            self.mu_lugre = min(self._mu_cap(speed), (self.lugre.p.sigma1 + self.lugre.p.sigma2) * speed)
+            return
         f_t = self.lugre.step_list(v_t, f_n, self.dt)      # unloaded feet: ζ_i = 0, no force
         load = ft = 0.0
         speed = 0.0
@@ -452,13 +461,16 @@ class VehicleModel:
 
     def _foot_slip(self, s: State) -> np.ndarray:
         """Each foot's velocity v + ω × (f_i − p) in the platform's tangent basis (t1, t2),
-        (4, 2): the numpy operations of `_apply_lugre_reference`, elementwise on all feet."""
-        ox, oy, oz = s.R @ s.w                             # ω in the world frame
-        r = (s.p + self._legs_b @ s.R.T) - s.p             # foot positions relative to p
-        rx, ry, rz = r[:, 0], r[:, 1], r[:, 2]
-        c = np.empty((4, 3))
-        c[:, 0], c[:, 1], c[:, 2] = oy * rz - oz * ry, oz * rx - ox * rz, ox * ry - oy * rx
-        return (s.v + c) @ self._t12                       # per row the same dot products
+        (4, 2): per element the operations of `_apply_lugre_reference` (the matrix products
+        in numpy, as there; (4,3)@(3,2) gives per row the same dot products), the rest floats."""
+        ox, oy, oz = (s.R @ s.w).tolist()                  # ω in the world frame
+        px, py, pz = s.p.tolist()
+        vx, vy, vz = s.v.tolist()
+        rows = []
+        for lx, ly, lz in (self._legs_b @ s.R.T).tolist():
+            rx, ry, rz = (px + lx) - px, (py + ly) - py, (pz + lz) - pz   # foot − p, as there
+            rows.append((vx + (oy * rz - oz * ry), vy + (oz * rx - ox * rz), vz + (ox * ry - oy * rx)))
+        return np.array(rows) @ self._t12
 
     def _sync_friction(self) -> None:
         """Hand the LuGre bound to Bullet before a solve that may use it: only when it changed

@@ -50,43 +50,106 @@ class Imu:
         self._walk = np.array([self.p.acc_bias_walk] * 3 + [self.p.gyro_bias_walk] * 3)
         self._range = np.array([self.p.acc_range] * 3 + [self.p.gyro_range] * 3)
         self._lsb = 2.0 * self._range / 2.0 ** self.p.bits
+        self._sigma_l, self._walk_l = self._sigma.tolist(), self._walk.tolist()
+        self._range_l, self._lsb_l = self._range.tolist(), self._lsb.tolist()
         self._dt = None
         self.reset()
 
     def reset(self) -> None:
-        self.bias = np.zeros(6)          # [acc (3), gyro (3)]
+        self._bias = [0.0] * 6           # [acc (3), gyro (3)]
         self._y = None                   # filter state, initialised on the first sample
         self._ring = None
         self._dt = None
         self.acc_clipped = 0             # samples with an accelerometer axis beyond its range
         self.gyro_clipped = 0            # samples with a gyroscope axis beyond its range
 
+    @property
+    def bias(self) -> np.ndarray:
+        """The random-walk biases [acc (3) m/s², gyro (3) rad/s]."""
+        return np.array(self._bias)
+
     def counts(self) -> dict:
         """Samples clipped at the full-scale range since the last reset."""
         return {"acc_clipped": self.acc_clipped, "gyro_clipped": self.gyro_clipped}
 
-    def _configure(self, dt: float, x: np.ndarray) -> None:
+    def _normals(self) -> list:
+        """The next 12 standard normals of the stream: drawn in blocks, the same sequence as
+        one `standard_normal(12)` per sample."""
+        i = self._draw_i
+        if i >= len(self._block):
+            self._block, i = self._rng.standard_normal(12 * NOISE_BLOCK).tolist(), 0
+        self._draw_i = i + 12
+        return self._block[i:i + 12]
+
+    _block: list = []
+    _draw_i = 0
+
+    def _configure(self, dt: float, x: list) -> None:
         self._dt = dt
         self._alpha = -math.expm1(-2.0 * math.pi * self.p.lpf_hz * dt) if self.p.lpf else 1.0
         n = int(round(self.p.delay / dt)) if self.p.delayed else 0
-        x0 = np.round(x / self._lsb) * self._lsb if self.p.quantize else x
-        self._ring = np.tile(x0, (n, 1)) if n else None
+        x0 = [_round_half_even(v / q) * q for v, q in zip(x, self._lsb_l)] if self.p.quantize else list(x)
+        self._ring = [list(x0) for _ in range(n)] if n else None
         self._ring_i = 0
-        self._y = x.copy()
+        self._y = list(x)
 
     def sample(self, specific_force_b, gyro_b, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """One IMU sample: (accelerometer [m/s²], gyroscope [rad/s]), body FLU.
 
         specific_force_b: true proper acceleration (≈ +9.81 z at rest) [m/s²];
-        gyro_b: true body rates [rad/s]; dt: step [s].
+        gyro_b: true body rates [rad/s]; dt: step [s]. Plain floats, per axis the operations of
+        `sample_reference` in its order.
         """
+        p = self.p
+        x = [float(v) for v in specific_force_b] + [float(v) for v in gyro_b]
+        if p.noise or p.bias:
+            n = self._normals()
+            if p.bias:
+                sq = math.sqrt(dt)
+                b = self._bias
+                for k in range(6):
+                    b[k] += self._walk_l[k] * sq * n[6 + k]
+                    x[k] += b[k]
+            if p.noise:
+                for k in range(6):
+                    x[k] += self._sigma_l[k] * n[k]
+        if p.saturate:
+            r = self._range_l
+            over = [abs(v) > r[k] for k, v in enumerate(x)]
+            if any(over):
+                self.acc_clipped += any(over[:3])
+                self.gyro_clipped += any(over[3:])
+                x = [min(max(v, -r[k]), r[k]) for k, v in enumerate(x)]
+        if dt != self._dt:
+            self._configure(dt, x)
+        y, al = self._y, self._alpha
+        for k in range(6):
+            y[k] += al * (x[k] - y[k])                   # exact first-order ZOH low-pass
+        if p.quantize:
+            reading = [_round_half_even(v / q) * q for v, q in zip(y, self._lsb_l)]
+        else:
+            reading = list(y)
+        ring = self._ring
+        if ring is not None:
+            i = self._ring_i
+            out = ring[i]
+            ring[i] = reading
+            self._ring_i = (i + 1) % len(ring)
+        else:
+            out = reading
+        return np.array(out[:3]), np.array(out[3:])
+
+    def sample_reference(self, specific_force_b, gyro_b, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """`sample` in numpy on the same state (the readable twin, held equal in the tests)."""
         p = self.p
         x = np.concatenate((specific_force_b, gyro_b)).astype(float)
         if p.noise or p.bias:
-            n = self._rng.standard_normal(12)
+            n = np.array(self._normals())
             if p.bias:
-                self.bias += self._walk * math.sqrt(dt) * n[6:]
-                x += self.bias
+                bias = np.array(self._bias)
+                bias += self._walk * math.sqrt(dt) * n[6:]
+                self._bias = bias.tolist()
+                x += bias
             if p.noise:
                 x += self._sigma * n[:6]
         if p.saturate:
@@ -97,19 +160,28 @@ class Imu:
                 self.gyro_clipped += bool(over[3:].any())
                 np.clip(x, -r, r, out=x)
         if dt != self._dt:
-            self._configure(dt, x)
-        y = self._y
+            self._configure(dt, x.tolist())
+        y = np.array(self._y)
         y += self._alpha * (x - y)                       # exact first-order ZOH low-pass
+        self._y = y.tolist()
         reading = np.round(y / self._lsb) * self._lsb if p.quantize else y.copy()
         ring = self._ring
         if ring is not None:
             i = self._ring_i
-            out = ring[i].copy()
-            ring[i] = reading
+            out = np.array(ring[i])
+            ring[i] = reading.tolist()
             self._ring_i = (i + 1) % len(ring)
         else:
             out = reading
         return out[:3], out[3:]
+
+
+def _round_half_even(v: float) -> float:
+    """np.round of one float: half to even, the sign of zero kept, inf and nan as they are."""
+    return math.copysign(float(round(v)), v) if math.isfinite(v) else v
+
+
+NOISE_BLOCK = 256                    # samples of noise drawn at once (same stream)
 
 
 @dataclass(frozen=True)
@@ -138,24 +210,56 @@ class EstimatorNoise:
         if not par.noise:
             return (np.array(p, dtype=float), np.array(v, dtype=float),
                     np.array(q_wxyz, dtype=float), np.array(w_b, dtype=float))
-        n = self._rng.standard_normal(12)
+        n = self._normals()
+        ps, vs, ws = par.position_sigma, par.velocity_sigma, par.rate_sigma
+        p0, p1, p2 = p.tolist() if hasattr(p, "tolist") else p
+        v0, v1, v2 = v.tolist() if hasattr(v, "tolist") else v
+        w0, w1, w2 = w_b.tolist() if hasattr(w_b, "tolist") else w_b
+        pe = np.array((ps * n[0] + p0, ps * n[1] + p1, ps * n[2] + p2))
+        ve = np.array((vs * n[3] + v0, vs * n[4] + v1, vs * n[5] + v2))
+        we = np.array((ws * n[6] + w0, ws * n[7] + w1, ws * n[8] + w2))
+        return pe, ve, _attitude_noise(q_wxyz, par.attitude_sigma, n), we
+
+    def sample_reference(self, p, v, q_wxyz, w_b):
+        """`sample` in numpy (the readable twin, held equal in the tests)."""
+        par = self.p
+        if not par.noise:
+            return (np.array(p, dtype=float), np.array(v, dtype=float),
+                    np.array(q_wxyz, dtype=float), np.array(w_b, dtype=float))
+        n = np.array(self._normals())
         p = par.position_sigma * n[0:3] + p
         v = par.velocity_sigma * n[3:6] + v
         w = par.rate_sigma * n[6:9] + w_b
-        qw, qx, qy, qz = q_wxyz.tolist() if hasattr(q_wxyz, "tolist") else q_wxyz
-        a = par.attitude_sigma
-        rx, ry, rz = a * n[9], a * n[10], a * n[11]
-        ang = math.sqrt(rx * rx + ry * ry + rz * rz)
-        if ang > 0.0:
-            s = math.sin(0.5 * ang) / ang
-            dw, dx, dy, dz = math.cos(0.5 * ang), rx * s, ry * s, rz * s
-        else:
-            dw, dx, dy, dz = 1.0, 0.0, 0.0, 0.0
-        q = np.array((qw * dw - qx * dx - qy * dy - qz * dz,       # Hamilton product q ⊗ δq
-                      qw * dx + qx * dw + qy * dz - qz * dy,
-                      qw * dy - qx * dz + qy * dw + qz * dx,
-                      qw * dz + qx * dy - qy * dx + qz * dw))
-        return p, v, q / math.sqrt(float(q @ q)), w
+        return p, v, _attitude_noise(q_wxyz, par.attitude_sigma, n.tolist()), w
+
+    def _normals(self) -> list:
+        """The next 12 standard normals, drawn in blocks (the stream of `standard_normal(12)`
+        per sample)."""
+        i = self._draw_i
+        if i >= len(self._block):
+            self._block, i = self._rng.standard_normal(12 * NOISE_BLOCK).tolist(), 0
+        self._draw_i = i + 12
+        return self._block[i:i + 12]
+
+    _block: list = []
+    _draw_i = 0
+
+
+def _attitude_noise(q_wxyz, a: float, n: list) -> np.ndarray:
+    """q ⊗ δq, δq the rotation by the body-frame rotation vector a·n[9:12], normalised."""
+    qw, qx, qy, qz = q_wxyz.tolist() if hasattr(q_wxyz, "tolist") else q_wxyz
+    rx, ry, rz = a * n[9], a * n[10], a * n[11]
+    ang = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if ang > 0.0:
+        s = math.sin(0.5 * ang) / ang
+        dw, dx, dy, dz = math.cos(0.5 * ang), rx * s, ry * s, rz * s
+    else:
+        dw, dx, dy, dz = 1.0, 0.0, 0.0, 0.0
+    q = np.array((qw * dw - qx * dx - qy * dy - qz * dz,       # Hamilton product q ⊗ δq
+                  qw * dx + qx * dw + qy * dz - qz * dy,
+                  qw * dy - qx * dz + qy * dw + qz * dx,
+                  qw * dz + qx * dy - qy * dx + qz * dw))
+    return q / math.sqrt(float(q @ q))
 
 
 class LimitSwitches:

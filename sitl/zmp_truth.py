@@ -30,7 +30,10 @@ def contact_plane_depth(airframe) -> float:
 
 
 def _floats(x):
-    """Python floats (nested for 2-D) from an array or a sequence, cheaply."""
+    """Python floats (nested for 2-D) from an array or a sequence, cheaply (a list or tuple is
+    taken as it is: its numbers enter the same float operations)."""
+    if isinstance(x, (list, tuple)):
+        return x
     return x.tolist() if hasattr(x, "tolist") else [
         _floats(c) if hasattr(c, "__len__") else float(c) for c in x]
 

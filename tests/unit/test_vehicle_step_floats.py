@@ -1,6 +1,7 @@
-"""The float forms of the vehicle step's contact sorting and LuGre bound against their numpy
-twins (same operations, so bit-identical), and the friction hand-over to Bullet, which skips
-unchanged or unreadable bounds, against setting it every step."""
+"""The float forms of the vehicle step's contact sorting, LuGre bound, IMU and estimator noise
+against their numpy twins (same operations, so bit-identical; the same random streams), and
+the friction hand-over to Bullet, which skips unchanged or unread bounds, against setting it
+every step."""
 import copy
 import math
 from dataclasses import replace
@@ -9,9 +10,10 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from landing_contract.airframe import NOMINAL, command_from_speed
-from landing_contract.linalg import quat_to_matrix
+from landing_contract.linalg import cross3, quat_to_matrix
 from landing_contract.scenario import defaults, merge
 from sitl.plant import VehicleModel
+from sitl.sensors import NOISE_BLOCK, EstimatorNoise, EstimatorNoiseParams, Imu, ImuParams
 from sitl.world import Contacts, sort_contacts, sort_contacts_reference
 
 FAST = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -105,3 +107,55 @@ def test_lazy_friction_hand_over_flies_the_same_as_setting_it_every_step():
     (lazy, n_lazy), (every, n_every) = runs
     assert n_lazy < n_every == 1400                         # the lazy run skipped some steps
     assert lazy.tobytes() == every.tobytes()
+
+
+imu_in = st.lists(st.tuples(st.tuples(*[st.floats(-400.0, 400.0)] * 3),
+                            st.tuples(*[st.floats(-60.0, 60.0)] * 3)), min_size=1, max_size=60)
+
+
+@FAST
+@given(xs=imu_in, seed=st.integers(0, 2 ** 32 - 1), flags=st.lists(st.booleans(), min_size=6,
+       max_size=6), dt=st.sampled_from([1e-3, 5e-4]))
+def test_imu_floats_are_the_numpy_twin_on_the_same_stream(xs, seed, flags, dt):
+    noise, bias, lpf, delayed, saturate, quantize = flags
+    p = ImuParams(noise=noise, bias=bias, lpf=lpf, delayed=delayed, saturate=saturate,
+                  quantize=quantize)
+    fast, ref = Imu(p, np.random.default_rng(seed)), Imu(p, np.random.default_rng(seed))
+    for a, g in xs:
+        fa, fg = fast.sample(np.array(a), np.array(g), dt)
+        ra, rg = ref.sample_reference(np.array(a), np.array(g), dt)
+        assert fa.tobytes() == ra.tobytes() and fg.tobytes() == rg.tobytes()
+    assert fast.bias.tobytes() == ref.bias.tobytes() and fast.counts() == ref.counts()
+
+
+def test_block_drawn_noise_is_one_draw_of_12_per_sample():
+    """Drawing 12·NOISE_BLOCK normals at once gives the stream of one standard_normal(12) per
+    sample (lockstep runs keep their numbers), across a block boundary."""
+    imu, rng = Imu(ImuParams(), np.random.default_rng(7)), np.random.default_rng(7)
+    for _ in range(NOISE_BLOCK + 3):
+        assert imu._normals() == rng.standard_normal(12).tolist()
+
+
+@FAST
+@given(n=st.integers(1, 30), seed=st.integers(0, 2 ** 32 - 1), q=quat, noise=st.booleans(),
+       pvw=st.tuples(*[st.floats(-100.0, 100.0)] * 9))
+def test_estimator_floats_are_the_numpy_twin_on_the_same_stream(n, seed, q, noise, pvw):
+    par = EstimatorNoiseParams(noise=noise)
+    fast = EstimatorNoise(par, np.random.default_rng(seed))
+    ref = EstimatorNoise(par, np.random.default_rng(seed))
+    qn = np.asarray(q) / math.sqrt(sum(x * x for x in q))
+    p, v, w = np.array(pvw[:3]), np.array(pvw[3:6]), np.array(pvw[6:])
+    for _ in range(n):
+        a, b = fast.sample(p, v, qn, w), ref.sample_reference(p, v, qn, w)
+        assert all(x.tobytes() == y.tobytes() for x, y in zip(a, b))
+
+
+@FAST
+@given(q=quat, w=st.tuples(f, f, f), v=st.tuples(f, f, f), p=st.tuples(f, f, f))
+def test_foot_slip_is_the_reference_slip(q, w, v, p):
+    """The slip velocities `_apply_lugre` feeds Eq. 4, against the reference's loop."""
+    s = replace(M.state, R=rotation(q), w=np.array(w) * 20, v=np.array(v) * 3, p=np.array(p) * 9)
+    w_world, feet = s.R @ s.w, s.p + M._legs_b @ s.R.T
+    ref = np.array([[(s.v + cross3(w_world, feet[i] - s.p)) @ t for t in (M._t1, M._t2)]
+                    for i in range(4)])
+    assert M._foot_slip(s).tobytes() == ref.tobytes()
