@@ -26,7 +26,12 @@ Friction and PyBullet: with `lugre` on, the LuGre bristles (Eq. 4) set, every st
 bound that Bullet's Dantzig LCP enforces on the feet (see `VehicleModel._apply_lugre`): the
 LCP resolves normal and tangential contact together, implicitly, and LuGre decides how much
 friction there is (presliding, stiction, Stribeck drop to μ_k): friction is counted once. With
-`lugre` off, Bullet's Coulomb friction at μ_s (pyramid) acts alone.
+`lugre` off, Bullet's Coulomb friction at μ_s (pyramid) acts alone. Bullet is told the bound
+only when it changed and the vehicle is near a surface (`_sync_friction`): the same solves.
+
+Float code: contact sorting (`world.sort_contacts`), the LuGre bound, the IMU and estimator
+noise and the true ZMP run on Python floats, each with its numpy twin (`*_reference`), equal
+bit for bit on the same random streams (tests/unit/test_vehicle_step_floats.py).
 
 Compiled step: the state read, ESC, aero, A15 and the wrench run as the kernels of
 `step_kernels` (two calls a step); `body_state_reference` and `VehicleModel.step_reference` are
