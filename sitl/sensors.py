@@ -101,7 +101,7 @@ class Imu:
         `sample_reference` in its order.
         """
         p = self.p
-        x = [float(v) for v in specific_force_b] + [float(v) for v in gyro_b]
+        x = _float_list(specific_force_b) + _float_list(gyro_b)
         if p.noise or p.bias:
             n = self._normals()
             if p.bias:
@@ -115,10 +115,11 @@ class Imu:
                     x[k] += self._sigma_l[k] * n[k]
         if p.saturate:
             r = self._range_l
-            over = [abs(v) > r[k] for k, v in enumerate(x)]
-            if any(over):
-                self.acc_clipped += any(over[:3])
-                self.gyro_clipped += any(over[3:])
+            acc_over = abs(x[0]) > r[0] or abs(x[1]) > r[1] or abs(x[2]) > r[2]
+            gyro_over = abs(x[3]) > r[3] or abs(x[4]) > r[4] or abs(x[5]) > r[5]
+            if acc_over or gyro_over:
+                self.acc_clipped += acc_over
+                self.gyro_clipped += gyro_over
                 x = [min(max(v, -r[k]), r[k]) for k, v in enumerate(x)]
         if dt != self._dt:
             self._configure(dt, x)
@@ -174,6 +175,11 @@ class Imu:
         else:
             out = reading
         return out[:3], out[3:]
+
+
+def _float_list(x) -> list:
+    """Python floats from an array or a sequence."""
+    return x.tolist() if hasattr(x, "tolist") else [float(v) for v in x]
 
 
 def _round_half_even(v: float) -> float:
