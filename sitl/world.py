@@ -126,11 +126,13 @@ def sort_contacts(points, R: np.ndarray, p: np.ndarray, legs_b: list, tol: float
             by = r01 * dx + r11 * dy + r21 * dz
             bz = r02 * dx + r12 * dy + r22 * dz
             i, d2 = 0, math.inf
-            for j, (lx, ly, lz) in enumerate(legs_b):
+            j = 0
+            for lx, ly, lz in legs_b:
                 ex, ey, ez = lx - bx, ly - by, lz - bz
                 e2 = ex * ex + ey * ey + ez * ez
-                if e2 < d2:
+                if e2 < d2:                                  # the first nearest, as argmin
                     i, d2 = j, e2
+                j += 1
             if other == ground:
                 on_ground = True
             if not d2 < tol2:
