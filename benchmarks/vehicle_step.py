@@ -115,8 +115,9 @@ def parts(steps: int) -> list[tuple[str, float]]:
         ("contacts() (getContactPoints +)", lambda: w.contacts(s.R, s.p)),
         ("  getContactPoints alone", lambda: pb.getContactPoints(bodyA=w.body, physicsClientId=w.cid)),
         ("ESC draws (prepare)", lambda: esc.prepare(m.dt)),
-        ("rotor_step kernel", lambda: sk.rotor_step(u, True, s.vec, esc.rec, esc.hist, esc.ar, esc.ring,
-                                                    esc.normals, m.aero.rec, m.dt, res)),
+        ("rotor_step kernel", lambda: (esc.rec.__setitem__("draw_i", 0),  # the same draws again
+                                       sk.rotor_step(u, True, s.vec, esc.rec, esc.hist, esc.ar, esc.ring,
+                                                     esc.normals, m.aero.rec, m.dt, res))),
         ("apply_wrench (3 PyBullet calls)", lambda: w.apply_wrench(res[16:19].tolist(), res[19:22].tolist(), com, s.R)),
         ("LuGre bound (_apply_lugre)", lambda: m._apply_lugre(s)),
         ("  friction to Bullet (changed)", lambda: (setattr(m, "_mu_set", None), m._sync_friction())),
