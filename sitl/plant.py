@@ -272,10 +272,10 @@ class VehicleModel:
         self._legs_b = af.leg_positions()
         self._legs_list = np.asarray(self._legs_b, dtype=float).tolist()
         self._hubs_b = af.rotor_positions()
-        self._zmp_depth = contact_plane_depth(af)
+        self._zmp_depth = contact_plane_depth(af)    # the leg plane of Eq. A22, where the feet touch
         pl = self.world.plant                        # the true body, as floats for Eq. A20–A22
         self._zmp_body = (float(pl.mass), np.asarray(pl.inertia, dtype=float).tolist(),
-                          np.asarray(pl.com_offset, dtype=float).tolist())    # the leg plane of Eq. A22, where the feet touch
+                          np.asarray(pl.com_offset, dtype=float).tolist())
         self.zmp = None
         self.mu_lugre = None
         self._mu_set = None                                # the friction Bullet holds for the body
@@ -479,9 +479,9 @@ class VehicleModel:
 
     def _sync_friction(self) -> None:
         """Hand the LuGre bound to Bullet before a solve that may use it: only when it changed
-        since it was last set, and only when the vehicle's AABB is within FRICTION_REACH of
-        the platform or the ground (`friction_reach`; farther, the next solve has no contact, so the body's
-        friction is not read; it is set on the first step that comes near)."""
+        since it was last set, and only when the vehicle's AABB is within `friction_reach` of
+        the platform's AABB or the ground (farther, the next solve has no contact, so it does
+        not read the body's friction; the bound is set on the first step that comes near)."""
         mu = self.mu_lugre
         if mu is None or mu == self._mu_set:
             return
