@@ -26,7 +26,12 @@ Friction and PyBullet: with `lugre` on, the LuGre bristles (Eq. 4) set, every st
 bound that Bullet's Dantzig LCP enforces on the feet (see `VehicleModel._apply_lugre`): the
 LCP resolves normal and tangential contact together, implicitly, and LuGre decides how much
 friction there is (presliding, stiction, Stribeck drop to μ_k): friction is counted once. With
-`lugre` off, Bullet's Coulomb friction at μ_s (pyramid) acts alone.
+`lugre` off, Bullet's Coulomb friction at μ_s (pyramid) acts alone. Bullet is told the bound
+only when it changed and the vehicle is near a surface (`_sync_friction`): the same solves.
+
+Float code: contact sorting (`world.sort_contacts`), the LuGre bound, the IMU and estimator
+noise and the true ZMP run on Python floats, each with its numpy twin (`*_reference`), equal
+bit for bit on the same random streams (tests/unit/test_vehicle_step_floats.py).
 
 Compiled step: the state read, ESC, aero, A15 and the wrench run as the kernels of
 `step_kernels` (two calls a step); `body_state_reference` and `VehicleModel.step_reference` are
@@ -62,6 +67,8 @@ EFFECTS = PLANT_EFFECTS
 # Table 1 (corrected): surface contact stiffness [N/m] and damping [N s/m]
 SURFACE_COMPLIANCE = {"high": (20_000.0, 546.0), "low": (20_000.0, 700.0)}
 VEHICLE_GROUP = 8            # collision group of the vehicle, so ground-effect rays skip it
+FRICTION_REACH = 0.25        # [m] AABB gap beyond which no contact can form in one step (> Bullet's
+                             # 0.02 m breaking threshold + 1 ms at 200 m/s)
 ESTIMATOR_DELAY = 2e-3       # §3.1.1: the estimator stream is delayed like the IMU
 
 
@@ -263,10 +270,16 @@ class VehicleModel:
         self.omega = np.zeros(4)
         self.thrust = np.zeros(4)
         self._legs_b = af.leg_positions()
+        self._legs_list = np.asarray(self._legs_b, dtype=float).tolist()
         self._hubs_b = af.rotor_positions()
         self._zmp_depth = contact_plane_depth(af)    # the leg plane of Eq. A22, where the feet touch
+        pl = self.world.plant                        # the true body, as floats for Eq. A20–A22
+        self._zmp_body = (float(pl.mass), np.asarray(pl.inertia, dtype=float).tolist(),
+                          np.asarray(pl.com_offset, dtype=float).tolist())
         self.zmp = None
         self.mu_lugre = None
+        self._mu_set = None                                # the friction Bullet holds for the body
+        self.friction_reach = FRICTION_REACH
         a = self.aero.rec
         a["ge_on"], a["h_floor_over_r"], a["esc_on"] = self.ge.enabled, self.ge.h_floor_over_r, self.esc is not None
         self._no_esc = (np.zeros(1, sk.ESC), np.zeros((4, 2)), np.zeros(1), np.zeros((0, 4)), np.zeros(0))
@@ -300,6 +313,8 @@ class VehicleModel:
         pb.setCollisionFilterGroupMask(w.body, -1, VEHICLE_GROUP, -1, physicsClientId=c)
         t = w.platform_R
         self._t1, self._t2, self._n = t[:, 0].copy(), t[:, 1].copy(), t[:, 2].copy()
+        self._t12 = np.ascontiguousarray(np.column_stack((self._t1, self._t2)))
+        self._platform_aabb = pb.getAABB(w.platform, physicsClientId=c)
 
     # -- state --------------------------------------------------------------------------------
     def _snapshot(self, t: float, prev: State | None) -> State:
@@ -328,8 +343,9 @@ class VehicleModel:
         self._est_last = (pe, ve, qe, we)
         p0, p1, p2, p3 = self.switches.update(s.contacts.f_n)
         bits = p0 | p1 << 1 | p2 << 2 | p3 << 3
-        self.zmp = true_zmp(self.world.plant.mass, self.world.plant.inertia, self.world.plant.com_offset,
-                            s.w, s.w_dot, f_true, self.thrust, self.airframe.arm, self._zmp_depth)
+        mass, inertia, com = self._zmp_body
+        self.zmp = true_zmp(mass, inertia, com, s.w, s.w_dot, f_true, self.thrust, self.airframe.arm,
+                            self._zmp_depth)
         return SensorSample(int(round(s.t * 1e6)), acc, gyro, pe, qe, ve, we, bits)
 
     _est_last = (np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
@@ -395,6 +411,8 @@ class VehicleModel:
         world = self.world
         world.apply_wrench(res[out["force"]].tolist(), res[out["torque"]].tolist(),
                            s.vec[sk.STATE_SLICES["com"]].tolist(), s.R)
+        if self.lugre is not None:
+            self._sync_friction()
         world.step()
         self.state = self._snapshot(s.t + self.dt, s)
         if self.lugre is not None:
@@ -421,6 +439,64 @@ class VehicleModel:
         mass is beyond what a 1 ms explicit coupling can carry, and an impact's one-step
         normal impulse would turn into a tangential kick on the next step.
         """
+        v_arr = self._foot_slip(s)
+        v_t = v_arr.tolist()
+        f_n = s.contacts.f_platform.tolist()               # λ_n,i of the last solve [N]
+        if all(f <= 0.0 for f in f_n):                     # free: every bristle relaxes to 0,
+            self.lugre.reset()                             # as LuGre.step would set it
+            speed = float(np.max(np.hypot(v_arr[:, 0], v_arr[:, 1])))
+            self.mu_lugre = min(self._mu_cap(speed), (self.lugre.p.sigma1 + self.lugre.p.sigma2) * speed)
+            return
+        f_t = self.lugre.step_list(v_t, f_n, self.dt)      # unloaded feet: ζ_i = 0, no force
+        load = ft = 0.0
+        speed = 0.0
+        loaded = False
+        for i in range(4):
+            if f_n[i] > 0.0:
+                loaded = True
+                load += f_n[i]
+                ft += math.hypot(*f_t[i])
+                speed = max(speed, math.hypot(*v_t[i]))
+        if loaded:
+            mu = min(ft / load, self._mu_cap(speed))
+        else:                                              # nothing loaded: the next touch meets
+            speed = float(np.max(np.hypot(v_arr[:, 0], v_arr[:, 1])))   # a fresh bristle, ζ = 0
+            mu = min(self._mu_cap(speed), (self.lugre.p.sigma1 + self.lugre.p.sigma2) * speed)
+        self.mu_lugre = mu
+
+    def _foot_slip(self, s: State) -> np.ndarray:
+        """Each foot's velocity v + ω × (f_i − p) in the platform's tangent basis (t1, t2),
+        (4, 2): per element the operations of `_apply_lugre_reference` (the matrix products
+        in numpy, as there; (4,3)@(3,2) gives per row the same dot products), the rest floats."""
+        ox, oy, oz = (s.R @ s.w).tolist()                  # ω in the world frame
+        px, py, pz = s.p.tolist()
+        vx, vy, vz = s.v.tolist()
+        rows = []
+        for lx, ly, lz in (self._legs_b @ s.R.T).tolist():
+            rx, ry, rz = (px + lx) - px, (py + ly) - py, (pz + lz) - pz   # foot − p, as there
+            rows.append((vx + (oy * rz - oz * ry), vy + (oz * rx - ox * rz), vz + (ox * ry - oy * rx)))
+        return np.array(rows) @ self._t12
+
+    def _sync_friction(self) -> None:
+        """Hand the LuGre bound to Bullet before a solve that may use it: only when it changed
+        since it was last set, and only when the vehicle's AABB is within `friction_reach` of
+        the platform's AABB or the ground (farther, the next solve has no contact, so it does
+        not read the body's friction; the bound is set on the first step that comes near)."""
+        mu = self.mu_lugre
+        if mu is None or mu == self._mu_set:
+            return
+        w = self.world
+        lo, hi = pb.getAABB(w.body, physicsClientId=w.cid)
+        m = self.friction_reach
+        plo, phi = self._platform_aabb
+        near = lo[2] < m or all(lo[k] < phi[k] + m and hi[k] > plo[k] - m for k in range(3))
+        if near:
+            pb.changeDynamics(w.body, -1, lateralFriction=mu, physicsClientId=w.cid)
+            self._mu_set = mu
+
+    def _apply_lugre_reference(self, s: State) -> float:
+        """`_apply_lugre` in its numpy form (the bound only; Bullet is not told): the twin the
+        tests hold it to."""
         f_n = s.contacts.f_platform                        # λ_n,i of the last solve [N]
         w_world = s.R @ s.w
         feet = s.p + self._legs_b @ s.R.T
@@ -438,8 +514,7 @@ class VehicleModel:
         else:                                              # nothing loaded: the next touch meets
             speed = float(np.max(np.hypot(v_t[:, 0], v_t[:, 1])))   # a fresh bristle, ζ = 0,
             mu = min(self._mu_cap(speed), (self.lugre.p.sigma1 + self.lugre.p.sigma2) * speed)
-        self.mu_lugre = mu
-        pb.changeDynamics(self.world.body, -1, lateralFriction=mu, physicsClientId=self.world.cid)
+        return mu
 
     def _mu_cap(self, speed: float) -> float:
         """Coulomb ceiling of the LuGre coefficient: μ_s plus the viscous part."""
