@@ -72,6 +72,12 @@ class Airframe:
         p[:, 2] = -self.h_com
         return p
 
+    @property
+    def contact_plane_depth(self) -> float:
+        """Depth below the body origin of the plane the feet touch [m]: the foot spheres'
+        centres (`leg_positions`) plus their radius, 0.24 + 0.01 m nominal (Eq. 6's h_com)."""
+        return -float(self.leg_positions()[:, 2].min()) + self.leg_radius
+
     def with_overrides(self, **kw) -> "Airframe":
         known = {f.name for f in fields(self)}
         bad = set(kw) - known

@@ -1,9 +1,17 @@
-"""`no_nn` (§3.1.1 "Ablation without Neural Network"): ZMP anchoring governed by a plain PD.
+"""`no_nn` (§3.1.1 "Ablation without Neural Network"): ZMP anchoring on a non-adaptive PD.
 
-The cascade of `proposed` without the network: no Ŵ, V̂, ĉ1 and no adaptation, K_nn_eff ≡ Z_B
-(Eq. 12's expansion needs ĉ1), so the inner loop is u_base = (Z_B K_d + K_z Z_B) r̄_c, a fixed
-linear PD on the composite error, and the outer loop Eq. 8 with K_nn_eff = Z_B. The ZMP anchoring
-and its rules (phase latch, hinge, kill-switch, TD lock, α_pd) are kept.
+The paper: "the Ablation without Neural Network functions as a classical linear PID/PD
+controller. By attempting to execute ZMP anchoring using strictly proportional-derivative
+feedback without adaptive learning, it isolates the failure modes of linear controllers" (§3.1.1),
+and in Task 1-2: "an Ablation without Neural Network (ZMP anchoring governed by a non-adaptive
+PD controller)".
+
+Removed (`removes`, mapped in `proposed.PARTS`): the network -- Ŵ, V̂ and the adaptive bound ĉ1
+with their laws (Eq. 10, 17-19), the Ŵᵀ Φ of Eq. 13, ‖Ẑ‖ of Eq. 11, α_mrac of Remark 1. The
+inner loop is then u_base = K_nn_eff K_d r̄_c + K_z Z_B r̄_c, with no learned state: Eq. 12 at
+ĉ1 ≡ 0 is a fixed function of ‖r̄_c‖ (the paper names the dynamic gain expansion among the
+rules, which this ablation keeps). Everything else is `proposed`: the ZMP anchoring with its
+phase latch, modes and hinge, the TD lock, α_pd, the outer loop, the filters, the allocation.
 """
 from __future__ import annotations
 
@@ -13,5 +21,6 @@ from .proposed import CascadeController, Features, defaults_for
 
 @register("no_nn")
 class NoNN(CascadeController):
-    features = Features(nn=False, dynamic_gain=False)
+    removes = frozenset({"network"})
+    features = Features.without(removes)
     defaults = defaults_for(features)

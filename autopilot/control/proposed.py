@@ -27,14 +27,16 @@ compiled kernel on flat arrays with its readable twin (`StateFilter`/`complement
 state array (`StateFilter.est`) is read by the outer loop's and the MRAC's kernels, and the outer
 loop's `out` is the MRAC's `ref`, so the stages hand numbers on without Python in between.
 
-`Features` names the pieces; `defaults_for(features)` the MAVLink parameters they use. The
-variants are one `Features` each: `proposed` (everything), `no_nn` (`no_nn.py`), `no_rules`
-(`no_rules.py`).
+`Features` names the pieces; `defaults_for(features)` the MAVLink parameters they use. An
+ablation declares the paper's parts it removes (`removes`, names of `PARTS`), and its `Features`
+are `Features.without(removes)`: `proposed` removes nothing, `no_nn` (`no_nn.py`) the network,
+`no_rules` (`no_rules.py`) the rules. Everything else -- every parameter and filter that is not
+one of those parts -- is the same in all three (tests/unit/test_variants.py).
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import ClassVar
 
 import numpy as np
@@ -53,7 +55,7 @@ from .outer import _O_ETAR, _O_U1, OuterLoop, thrust_limits
 from .zmp import DEFAULTS as ZMP_DEFAULTS
 from .zmp import LATCH_KEYS, ZmpAnchoring
 
-__all__ = ["Features", "defaults_for", "DEFAULTS", "TELEMETRY_KEYS", "ZmpMracCascade",
+__all__ = ["Features", "Part", "PARTS", "defaults_for", "DEFAULTS", "TELEMETRY_KEYS", "ZmpMracCascade",
            "CascadeController", "Proposed"]
 
 #: parameters of the cascade itself (not in the paper)
@@ -186,6 +188,47 @@ class Features:
     def mrac_config(self) -> MracConfig:
         return MracConfig(nn=self.nn, dynamic_gain=self.dynamic_gain, leakage=self.leakage,
                           robust_bound=True, contact_boost=self.contact_gain_expansion)
+
+    @classmethod
+    def without(cls, parts) -> "Features":
+        """`proposed`'s features with the `PARTS` named in `parts` removed."""
+        unknown = set(parts) - set(PARTS)
+        if unknown:
+            raise KeyError(f"no such part(s) of the controller: {sorted(unknown)}")
+        changes: dict = {}
+        for name in parts:
+            changes.update(PARTS[name].features)
+        return replace(cls(), **changes)
+
+
+@dataclass(frozen=True)
+class Part:
+    """A part of the paper's controller that an ablation removes: where the paper has it, the
+    `Features` without it, the parameters only it uses (they leave the variant's table) and the
+    ones its conventional replacement brings (they join it)."""
+
+    paper: str
+    features: dict
+    params: tuple = ()
+    adds: tuple = ()
+
+
+#: the removable parts, each mapped to its code path (`Features`) and its parameters
+PARTS: dict[str, Part] = {
+    # Ŵ, V̂ and the adaptive bound ĉ1 with their adaptation laws; with ‖Ẑ‖ = 0, ĉ1 = 0 the inner
+    # loop is the fixed PD K_nn_eff K_d r̄_c + K_z Z_B r̄_c (Eq. 11-13). α_mrac scales the
+    # adaptation rates (Remark 1) and goes with them.
+    "network": Part("Eq. 10, 11's ‖Ẑ‖, 13's Ŵᵀ Φ, 17-19, Remark 1's α_mrac",
+                    {"nn": False}, tuple(k for k in NN_KEYS if k != "KAPPA_STATIC")),
+    # K_nn_eff ≡ Z_B
+    "dynamic_gain": Part("Eq. 12", {"dynamic_gain": False}, DYNAMIC_GAIN_KEYS),
+    # κ = ĉ1 / Z_B becomes the standard static leakage (e-modification) κ = KAPPA_STATIC (§1)
+    "dynamic_leakage": Part("Eq. 17-18's κ = ĉ1/Z_B", {"leakage": "static"},
+                            adds=("KAPPA_STATIC",)),
+    # L_snap never engages: Mode 1 while N_legs <= 2, the kill-switch with C_max at N_legs >= 3
+    "phase_latch": Part("Alg. 1 lines 24-29 and 38-40: L_snap, the snap and the hinge",
+                        {"phase_latch": False}, LATCH_KEYS),
+}
 
 
 def defaults_for(features: Features) -> dict[str, float]:
@@ -475,6 +518,8 @@ RATE_CHANGE_STEPS = 200
 class CascadeController(Controller):
     """A `Controller` running one `ZmpMracCascade` configured by the class's `features`."""
 
+    #: the `PARTS` this variant removes from `proposed`
+    removes: ClassVar[frozenset] = frozenset()
     features: ClassVar[Features] = Features()
     airframe: ClassVar[Airframe] = NOMINAL
     _dt: float = 1e-3
@@ -507,5 +552,6 @@ class Proposed(CascadeController):
     """ZMP anchoring + MRAC-NN + the rules: dynamic gain and leakage, phase latch, TD lock,
     contact gain expansion (§2.3)."""
 
-    features = Features()
+    removes = frozenset()
+    features = Features.without(removes)
     defaults = defaults_for(features)

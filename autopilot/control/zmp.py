@@ -6,8 +6,9 @@ stateful class per thing with memory: `PhaseLatch` (Subsystem 2, lines 24-29) an
 version of what `ZmpAnchoring` computes in its kernel `_zmp_cycle` (the 1 kHz path).
 
 Frames and origin. Body frame FLU, origin at the nominal CoM. The paper's ZMP origin is "the
-geometric centre of the landing base" (§2.2.1), i.e. the leg plane, h_com = `Airframe.h_com`
-below the CoM along body -z, with p_com = [0, 0, h_com] in that base frame. The base frame's
+geometric centre of the landing base" (§2.2.1), i.e. the plane the feet touch, h_com =
+`Airframe.contact_plane_depth` (foot centres plus foot radius, 0.25 m nominal) below the CoM along
+body -z, with p_com = [0, 0, h_com] in that base frame. The base frame's
 axes are the body axes, so the ZMP's (x, y) are the same numbers in both frames; what the origin
 changes is the moment arm: Euler's equations (Eq. 5) give the moment about the CoM (body origin)
 and the transport to the base-plane point p_zmp = [x, y, 0] uses the arm p_com - p_zmp, whose
@@ -29,17 +30,14 @@ Readings of Algorithm 1 that the text leaves open (each is a parameter or a flag
 * `a_max^-` is printed as -17.7 m/s²; `a_vac_mag` (lines 35, 39, 42) is a magnitude, so it uses
   |a_max^-|: line 46 then yields a downward specific thrust of a_vac - (1 - K_grav_scale) ĝ.
 * c_solid counts consecutive cycles with N_legs >= 3 (line 24 resets the latch after 5 of them).
-* The FHAN runs only during the contact phase and restarts at rest at the polygon centre (0, 0).
-  Before contact the raw estimate is F_z-floor noise (up to 1e4 m) and would wind the filter far
-  away; the first contact sample itself is taken at the switch's 0.75 N, F_z ≈ 0, and is noise
-  too (starting there made Mode 1 torque a 40° touchdown the wrong way for ~0.4 s while the
-  filter came back). Consequence: d_norm = 0 on the first contact cycle, so with 1-2 legs the
-  latch engages at once (Mode 2 snap); Mode 1 acts when the filtered ZMP leaves the polygon
-  before that, after a bounce has released the latch, or without the latch (`no_rules`).
-  Starting the filter at the first estimate with F_z >= 2 N instead (tried) does not change
-  that: at a one-leg touchdown (60°, 1.5 m/s, seed 7) the raw estimate sat at x = -0.01 to
-  -0.23 m for 0.2 s while the touching foot, where the true ZMP is, was at -0.24 m (Eq. 5 takes
-  the commanded rotor torques, and the ESC lags the snap's reverse thrust): inside the polygon.
+* The FHAN runs only during the contact phase and starts at each touchdown from the first valid
+  estimate, x1 = (x_raw, y_raw), x2 = 0, the first with F_z >= ZMP_FZ_START (2 N, 5 sigma of the
+  accelerometer's 0.4 m/s^2 on m̂): before contact, and at the switch's 0.75 N, the raw estimate
+  is noise over the F_z floor. Until then the ZMP is unknown: Mode 1 with no ZMP torque, and
+  line 27 (alignment) cannot engage the latch. With N_legs = 0 (a bounce) the filter stops and
+  the next touchdown starts it again. So a one- or two-leg touchdown whose estimate lies outside
+  the band runs Mode 1 (the paper's "initial unlocked state"); restarting at (0, 0) made
+  d_norm = 0 on the first contact cycle and engaged Mode 2 at once.
   The raw estimate is clamped to |x|, |y| <= ZMP_CLAMP (1 m ≈ 4 l, beyond which every barrier
   is saturated anyway); not in the paper, a guard like the "early-exit hardware saturation
   guard" of the tanh barrier.
@@ -90,6 +88,7 @@ DEFAULTS: dict[str, float] = {
     "C_SOLID_N": 5.0,          # c_solid cycles of N_legs >= 3 that reset the latch (line 24)
     "FZ_MIN": 1e-5,            # F_z denominator floor [N] (App. D.1)
     "ZMP_CLAMP": 1.0,          # ours: |raw ZMP| clamp per axis [m] before the FHAN
+    "ZMP_FZ_START": 2.0,       # ours: F_z [N] of the first valid estimate, where the FHAN starts
 }
 #: the parameters only the phase latch uses (a variant without the latch leaves them out)
 LATCH_KEYS = ("D_ALIGN", "C_SNAP", "OMEGA_ANTI_SLIP", "C_SOLID_N")
@@ -316,6 +315,7 @@ class ZmpAnchoringReference:
         """Out of the contact phase: latch open, FHAN at rest at the polygon centre."""
         self.latch.reset()
         self.td.reset(0.0)
+        self.started = False                # no valid estimate yet (module docstring)
         self.fixed[:] = np.nan
         self._gyro_prev = None
         self.x_raw = self.y_raw = self.f_z = 0.0
@@ -353,22 +353,30 @@ class ZmpAnchoringReference:
             inv = 1.0 / self.dt
             alpha = ((gx - gp[0]) * inv, (gy - gp[1]) * inv, (gz - gp[2]) * inv)
         self._gyro_prev = (gx, gy, gz)
-        xr, yr, fz = zmp_estimate(mass, inertia, self.af.h_com, specific_force, (gx, gy, gz),
+        xr, yr, fz = zmp_estimate(mass, inertia, self.af.contact_plane_depth, specific_force, (gx, gy, gz),
                                   alpha, thrust_total, tau_thrust_x, tau_thrust_y, p["FZ_MIN"])
         c = p["ZMP_CLAMP"]
         xr = c if xr > c else (-c if xr < -c else xr)
         yr = c if yr > c else (-c if yr < -c else yr)
         self.x_raw, self.y_raw, self.f_z = xr, yr, fz
-        (x, y), (vx, vy) = self.td.step_lists((xr, yr))
+        if n_legs == 0:                         # airborne: the next touchdown restarts it
+            self.started = False
+        elif not self.started and fz >= p["ZMP_FZ_START"]:
+            self.td.lock((xr, yr), 0.0)         # the first valid estimate
+            self.started = True
+        if self.started:
+            (x, y), (vx, vy) = self.td.step_lists((xr, yr))
+            # Lines 5-21: penetration, barrier, rational expansion, ZMP error.
+            ex, ey, dx, dy, d_norm, s_raw, g = zmp_error(x, y, vx, vy, l, p)
+        else:                                   # the ZMP is not known yet
+            x = y = vx = vy = ex = ey = dx = dy = d_norm = g = 0.0
+            s_raw = -l
         self.x_zmp, self.y_zmp, self.vx_zmp, self.vy_zmp = x, y, vx, vy
-
-        # Lines 5-21: penetration, barrier, rational expansion, ZMP error.
-        ex, ey, dx, dy, d_norm, s_raw, g = zmp_error(x, y, vx, vy, l, p)
         self.e_x, self.e_y, self.d_x, self.d_y = ex, ey, dx, dy
         self.d_norm, self.s_raw, self.g_zmp = d_norm, s_raw, g
 
-        # Lines 24-29: Subsystem 2, the phase latch.
-        snap = self.latch.update(n_legs, d_norm)
+        # Lines 24-29: Subsystem 2, the phase latch (alignment needs a known ZMP).
+        snap = self.latch.update(n_legs, d_norm if self.started else math.inf)
 
         # Lines 31-44: Subsystem 3, torque arbitration and actuator mix.
         a_dn = abs(a_max_dn)
@@ -419,10 +427,12 @@ IN = struct.Struct(f"<{N_IN}d")         # packs `inp`
 # `prm`
 (_P_EPS, _P_BETA, _P_ALPHA, _P_GBASE, _P_GBOOST, _P_KINV, _P_KDD, _P_KKIN, _P_CBASE, _P_CMAX,
  _P_CSNAP, _P_KGRAV, _P_FZMIN, _P_CLAMP, _P_HCOM, _P_L, _P_DT, _P_TDR, _P_TDH, _P_HINGE, _P_LATCH,
- _P_NSOLID, _P_DALIGN, _N_PRM) = range(24)
+ _P_NSOLID, _P_DALIGN, _P_FZSTART, _N_PRM) = range(25)
 # `st`: the previous gyro and whether there is one, the FHAN's x1, x2 (2 each), L_snap, c_solid,
-# then what `ZmpAnchoringReference` keeps for telemetry (in `_TEL` order) and `fixed` (4)
-(_S_GP, _S_HAVE_GP, _S_X1, _S_X2, _S_SNAP, _S_CSOLID, _S_TEL) = (0, 3, 4, 6, 8, 9, 10)
+# whether the FHAN has started, then what `ZmpAnchoringReference` keeps for telemetry (in `_TEL`
+# order) and `fixed` (4)
+(_S_GP, _S_HAVE_GP, _S_X1, _S_X2, _S_SNAP, _S_CSOLID, _S_STARTED, _S_TEL) = (0, 3, 4, 6, 8, 9, 10,
+                                                                             11)
 _TEL = ("x_raw", "y_raw", "f_z", "x_zmp", "y_zmp", "vx_zmp", "vy_zmp", "d_x", "d_y", "d_norm",
         "s_raw", "g_zmp", "e_x", "e_y", "mode", "n_legs", "a_vac")
 _S_FIXED = _S_TEL + len(_TEL)
@@ -542,21 +552,31 @@ def _zmp_cycle(inp, prm, st, out):
     c = prm[_P_CLAMP]
     xr = c if xr > c else (-c if xr < -c else xr)
     yr = c if yr > c else (-c if yr < -c else yr)
-    # the FHAN (`TrackingDifferentiator.step_lists`)
-    r, h, dt = prm[_P_TDR], prm[_P_TDH], prm[_P_DT]
-    for i in range(2):
-        a1, a2 = st[_S_X1 + i], st[_S_X2 + i]
-        fh = _fhan2(a1 - (xr if i == 0 else yr), a2, r, h)
-        st[_S_X1 + i], st[_S_X2 + i] = a1 + dt * a2, a2 + dt * fh
-    x, y, vx, vy = st[_S_X1], st[_S_X1 + 1], st[_S_X2], st[_S_X2 + 1]
+    # the FHAN (`TrackingDifferentiator.step_lists`) from the first valid estimate
+    if n_legs == 0:
+        st[_S_STARTED] = 0.0
+    elif st[_S_STARTED] < 0.5 and fz >= prm[_P_FZSTART]:
+        st[_S_X1], st[_S_X1 + 1], st[_S_X2], st[_S_X2 + 1] = xr, yr, 0.0, 0.0
+        st[_S_STARTED] = 1.0
+    started = st[_S_STARTED] >= 0.5
     l = prm[_P_L]
-    ex, ey, dx, dy, d_norm, s_raw, g = _k_zmp_error(x, y, vx, vy, l, prm)
+    if started:
+        r, h, dt = prm[_P_TDR], prm[_P_TDH], prm[_P_DT]
+        for i in range(2):
+            a1, a2 = st[_S_X1 + i], st[_S_X2 + i]
+            fh = _fhan2(a1 - (xr if i == 0 else yr), a2, r, h)
+            st[_S_X1 + i], st[_S_X2 + i] = a1 + dt * a2, a2 + dt * fh
+        x, y, vx, vy = st[_S_X1], st[_S_X1 + 1], st[_S_X2], st[_S_X2 + 1]
+        ex, ey, dx, dy, d_norm, s_raw, g = _k_zmp_error(x, y, vx, vy, l, prm)
+    else:
+        x = y = vx = vy = ex = ey = dx = dy = d_norm = g = 0.0
+        s_raw = -l
     # lines 24-29 (`PhaseLatch.update`)
     c_solid = st[_S_CSOLID] + 1.0 if n_legs >= 3 else 0.0
     snap = st[_S_SNAP] >= 0.5
     if c_solid >= prm[_P_NSOLID] or n_legs == 0:
         snap = False
-    if prm[_P_LATCH] >= 0.5 and 1 <= n_legs <= 2 and d_norm < prm[_P_DALIGN]:
+    if prm[_P_LATCH] >= 0.5 and started and 1 <= n_legs <= 2 and d_norm < prm[_P_DALIGN]:
         snap = True
     st[_S_CSOLID], st[_S_SNAP] = c_solid, 1.0 if snap else 0.0
     # lines 31-46
@@ -611,9 +631,9 @@ class ZmpAnchoring(ZmpAnchoringReference):
         p, af, lt = self.p, self.af, self.latch
         self._prm[:] = (p["ZMP_EPS"], p["BETA_ZMP"], p["ALPHA_ZMP"], p["G_BASE"], p["G_BOOST"],
                         p["K_INV_COMP"], p["K_D_DIV"], p["K_KIN"], p["C_BASE"], p["C_MAX"],
-                        p["C_SNAP"], p["K_GRAV_SCALE"], p["FZ_MIN"], p["ZMP_CLAMP"], af.h_com,
-                        af.arm, self.dt, self.td.r, self.td.h, self.f_hinge, lt.enabled,
-                        lt.n_solid, lt.d_align)
+                        p["C_SNAP"], p["K_GRAV_SCALE"], p["FZ_MIN"], p["ZMP_CLAMP"],
+                        af.contact_plane_depth, af.arm, self.dt, self.td.r, self.td.h,
+                        self.f_hinge, lt.enabled, lt.n_solid, lt.d_align, p["ZMP_FZ_START"])
 
     def reset(self) -> None:
         super().reset()
@@ -629,6 +649,7 @@ class ZmpAnchoring(ZmpAnchoringReference):
          self.a_vac, f0, f1, f2, f3) = st[_S_TEL:].tolist()
         self.mode, self.n_legs = int(mode), int(n_legs)
         self.latch.snap, self.latch.c_solid = bool(st[_S_SNAP] >= 0.5), int(st[_S_CSOLID])
+        self.started = bool(st[_S_STARTED] >= 0.5)
         tx, ty, e_pz, hold, hinged = self.out.tolist()
         fixed = None
         if hinged >= 0.5:

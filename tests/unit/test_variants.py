@@ -135,13 +135,89 @@ def test_parameters_are_mavlink_ready(name):
         cls({"NOT_A_GAIN": 1.0})
 
 
-def test_each_variant_names_only_what_it_uses():
-    p, nn, nr = (set(REGISTRY[n].defaults) for n in VARIANTS)
-    assert {"GAMMA_W_SCALE", "GAMMA_V", "ALPHA_MRAC", "ETA_S"} <= p
-    assert not {"GAMMA_W_SCALE", "GAMMA_V", "ALPHA_MRAC", "ETA_S", "K_SAFE"} & nn
-    assert {"OMEGA_ANTI_SLIP", "ALPHA_PD", "D_ALIGN"} <= nn
-    assert not {"OMEGA_ANTI_SLIP", "C_SNAP", "D_ALIGN", "ALPHA_PD", "ETA_S"} & nr
-    assert "KAPPA_STATIC" in nr and "KAPPA_STATIC" not in p
+def test_each_variant_differs_from_proposed_only_in_its_declared_parts():
+    """From the declarations (`removes`, `PARTS`) and the parameter tables (`defaults`): the
+    variant's `Features` differ from `proposed`'s exactly in the fields its parts map, its
+    parameters lack exactly the parts' own and add exactly their replacements', and every other
+    parameter (paper or ours, filters included) has `proposed`'s value."""
+    from dataclasses import asdict
+
+    from autopilot.control.proposed import PARTS, Features
+    prop = REGISTRY["proposed"]
+    assert prop.removes == frozenset() and prop.features == Features()
+    assert REGISTRY["no_nn"].removes == {"network"}
+    assert REGISTRY["no_rules"].removes == {"dynamic_gain", "dynamic_leakage", "phase_latch"}
+    base_f = asdict(prop.features)
+    for name in ("no_nn", "no_rules"):
+        cls = REGISTRY[name]
+        parts = [PARTS[r] for r in cls.removes]
+        declared = {k: v for part in parts for k, v in part.features.items()}
+        f = asdict(cls.features)
+        assert {k for k in f if f[k] != base_f[k]} == set(declared), name
+        assert all(f[k] == v for k, v in declared.items()), name
+        gone = {k for part in parts for k in part.params}
+        added = {k for part in parts for k in part.adds}
+        assert set(prop.defaults) - set(cls.defaults) == gone, name
+        assert set(cls.defaults) - set(prop.defaults) == added, name
+        for k in set(cls.defaults) & set(prop.defaults):
+            assert cls.defaults[k] == prop.defaults[k], (name, k)
+    # what the paper names as kept stays: the TD lock and α_pd, α_mrac (Remark 1) in no_rules,
+    # the rules (Eq. 12, the latch) in no_nn
+    nr, nn = REGISTRY["no_rules"], REGISTRY["no_nn"]
+    assert nr.features.td_lock and nr.features.contact_gain_expansion
+    assert {"ALPHA_PD", "ALPHA_MRAC", "GAMMA_W_SCALE", "GAMMA_V"} <= set(nr.defaults)
+    assert nn.features.dynamic_gain and nn.features.phase_latch
+    assert {"ETA_S", "K_SAFE", "K_S", "D_ALIGN", "OMEGA_ANTI_SLIP", "ALPHA_PD"} <= set(nn.defaults)
+
+
+def _landing_sequence(seed=3, n=600):
+    """Inputs of a landing in open loop: airborne descent, then one leg, two, four, with a
+    seeded noisy, tilted IMU (the contact phase's code paths, not a flight)."""
+    rng = np.random.default_rng(seed)
+    seq = []
+    for k in range(n):
+        legs = 0 if k < 250 else (1 if k < 330 else (2 if k < 420 else 4))
+        th = 0.9 if 0 < legs < 4 else (0.05 if legs == 0 else 0.3)
+        q = np.array([math.cos(th / 2), 0.0, math.sin(th / 2), 0.0])
+        c, s_ = math.cos(th), math.sin(th)
+        R = np.array([[c, 0.0, s_], [0.0, 1.0, 0.0], [-s_, 0.0, c]])
+        sf = np.array([-GRAVITY * s_, 0.0, GRAVITY * c]) * (0.4 + 2.0 * (legs > 0)) + rng.normal(0, 0.4, 3)
+        seq.append(Inputs(est=Estimate(t=k * DT, p=np.array([0.0, 0.0, max(0.0, 1.0 - k * 4e-3)]),
+                                       v=np.array([0.0, 0.0, -1.0 if legs == 0 else -0.1]) + rng.normal(0, 0.05, 3),
+                                       q=q, omega=rng.normal(0, 0.1, 3), R=R),
+                          imu=Imu(specific_force=sf, gyro=rng.normal(0, 0.1, 3)),
+                          switches=tuple(i < legs for i in range(4)),
+                          ref=Reference(p=np.zeros(3), v=np.array([0.0, 0.0, -1.0]), landing=True),
+                          armed=True, dt=DT))
+    return seq
+
+
+@pytest.mark.parametrize("name, proposed_without, variant_without", [
+    # the network at rest in proposed: V̂ = 0 (Φ = 0), no adaptation, ĉ1 = 0
+    ("no_nn", {"NN_V_INIT": 0.0, "GAMMA_W_SCALE": 0.0, "GAMMA_V": 0.0, "GAMMA_C1": 0.0}, {}),
+    # the rules off in proposed: η_s = 0 and ĉ1 = 0 (Eq. 12 = Z_B, κ = ĉ1/Z_B = 0), the latch
+    # never aligned (D_ALIGN < 0); no_rules with the same ĉ1 = 0 and static κ = 0
+    ("no_rules", {"ETA_S": 0.0, "GAMMA_C1": 0.0, "D_ALIGN": -1.0},
+     {"GAMMA_C1": 0.0, "KAPPA_STATIC": 0.0}),
+])
+def test_a_variant_is_proposed_with_its_parts_at_rest(name, proposed_without, variant_without):
+    """The code paths: `proposed` with the removed parts neutralised by their own parameters
+    commands the same rotor thrusts and ZMP modes as the variant, cycle by cycle, through an
+    airborne descent and a one-, two- and four-leg contact (so nothing else differs)."""
+    a = REGISTRY["proposed"](proposed_without)
+    b = REGISTRY[name](variant_without)
+    modes = set()
+    for x in _landing_sequence():
+        oa, ob = a.update(x), b.update(x)
+        np.testing.assert_array_equal(oa.thrust, ob.thrust)
+        assert oa.telemetry["latch_mode"] == ob.telemetry["latch_mode"]
+        modes.add(ob.telemetry["latch_mode"])
+    assert {1.0, 3.0} <= modes                   # Mode 1 and the perch were both run
+    # and with the parts in force they differ
+    c = REGISTRY["proposed"]()
+    d = REGISTRY[name]()
+    assert any(not np.array_equal(c.update(x).thrust, d.update(x).thrust)
+               for x in _landing_sequence())
 
 
 def resting_inputs(switches):

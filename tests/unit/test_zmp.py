@@ -25,7 +25,7 @@ from landing_contract.airframe import GRAVITY, NOMINAL
 
 L = NOMINAL.arm
 EPS = DEFAULTS["ZMP_EPS"]
-H = NOMINAL.h_com
+H = NOMINAL.contact_plane_depth      # Eq. 6's h_com: the plane the feet touch
 INERTIA = (NOMINAL.ixx, NOMINAL.iyy, NOMINAL.izz)
 coord = st.floats(-1.0, 1.0, allow_nan=False)
 
@@ -152,8 +152,8 @@ def test_zmp_with_thrust_and_a_lateral_ground_force():
     sf = (0.0, Fy / m, (T + N) / m)
     x, y, fz = zmp_estimate(m, INERTIA, H, sf, (0, 0, 0), (0, 0, 0), T, 0.0, 0.0)
     assert fz == pytest.approx(N)
-    assert y == pytest.approx(-H * Fy / N)            # = +0.24·2/5.81 ≈ 0.0826 m
-    assert y == pytest.approx(0.08262, abs=1e-5)
+    assert y == pytest.approx(-H * Fy / N)            # = +0.25·2/5.81 ≈ 0.0861 m
+    assert y == pytest.approx(0.08606, abs=1e-5)
     assert x == 0.0
 
 
@@ -259,21 +259,19 @@ def _step(z, switches, sf, thrust=0.0):
 def test_anchoring_modes_and_reverse_idle_hinge():
     z = ZmpAnchoring(NOMINAL, DEFAULTS)
     one = (True, False, False, False)
-    sf_out = (-GRAVITY * math.sin(0.9), 0.0, GRAVITY * math.cos(0.9))   # x = h tan 0.9 ≈ 0.30 m
-    # first contact: the filter starts at rest at the centre, d_norm = 0 -> the latch snaps
-    _step(z, one, sf_out)
-    assert z.mode == MODE_SNAP and z.x_zmp == pytest.approx(0.0, abs=1e-3)
-    for _ in range(1500):                       # latched while the FHAN converges outside
-        _step(z, one, sf_out)
-    assert z.mode == MODE_SNAP
-    assert z.x_zmp == pytest.approx(H * math.tan(0.9), abs=1e-3) and z.d_norm > 0.05
-    _step(z, (False,) * 4, sf_out)              # a bounce (N_legs = 0) releases the latch
-    assert not z.latch.snap and z.mode == MODE_SEARCH_ALIGN
-    # back on one leg with the ZMP outside (+x): Mode 1 with a nose-up restoring torque
+    sf_out = (-GRAVITY * math.sin(0.9), 0.0, GRAVITY * math.cos(0.9))   # x = h tan 0.9 ≈ 0.32 m
+    # first contact with a valid estimate (F_z = g cos 0.9 ≈ 6.1 N): the filter starts there,
+    # outside the polygon -> Mode 1 (Search & Align) with a nose-up restoring torque
     tx, ty, e_pz, hold_vz, fixed = _step(z, one, sf_out)
-    assert z.mode == MODE_SEARCH_ALIGN and fixed is None and not hold_vz
+    assert z.mode == MODE_SEARCH_ALIGN and not z.latch.snap and fixed is None and not hold_vz
+    assert z.x_zmp == z.x_raw == pytest.approx(H * math.tan(0.9)) and z.d_norm > 0.05
     assert ty < 0.0 and tx == pytest.approx(0.0, abs=1e-9)
     assert e_pz < 0.0
+    for _ in range(1500):                       # stays in Mode 1 while the ZMP is outside
+        _step(z, one, sf_out)
+    assert z.mode == MODE_SEARCH_ALIGN
+    _step(z, (False,) * 4, sf_out)              # a bounce (N_legs = 0): the filter stops
+    assert not z.latch.snap and z.mode == MODE_SEARCH_ALIGN and not z.started
     # level and centred with two legs: aligned -> latch -> snap, hinge on legs 1 and 2
     z2 = ZmpAnchoring(NOMINAL, DEFAULTS)
     tx, ty, e_pz, hold_vz, fixed = _step(z2, (True, True, False, False), (0.0, 0.0, GRAVITY))
@@ -288,6 +286,33 @@ def test_anchoring_modes_and_reverse_idle_hinge():
     # the vacuum magnitudes of lines 35/39/42 through line 46
     a_dn = 17.7
     assert z2.a_vac == pytest.approx(a_dn * DEFAULTS["C_MAX"])
+
+
+@pytest.mark.parametrize("kernel", [True, False])
+def test_the_zmp_filter_starts_at_the_first_valid_estimate(kernel):
+    """Alg. 1's initial unlocked state: below ZMP_FZ_START the ZMP is unknown (no torque, no
+    alignment, so no latch); the first estimate with F_z >= ZMP_FZ_START is the filter's start
+    (not (0, 0)); N_legs = 0 stops it and the next touchdown starts it afresh."""
+    from autopilot.control.zmp import ZmpAnchoringReference
+    z = (ZmpAnchoring if kernel else ZmpAnchoringReference)(NOMINAL, DEFAULTS)
+    one = (False, False, True, False)           # leg 3, at (-l, 0)
+    fz0 = DEFAULTS["ZMP_FZ_START"]
+    weak = (0.0, 0.0, 0.5 * fz0)                # F_z = m̂ a_z = 1 N: the switch's first touch
+    for _ in range(3):
+        tx, ty, _, hold_vz, fixed = _step(z, one, weak)
+        assert z.mode == MODE_SEARCH_ALIGN and not z.latch.snap and not z.started
+        assert (tx, ty, z.d_norm, z.x_zmp) == (0.0, 0.0, 0.0, 0.0) and fixed is None
+    # loaded at the foot: the raw ZMP is at x = -h tan 0.8 ≈ -0.26 m, past the vertex
+    sf = (GRAVITY * math.sin(0.8), 0.0, GRAVITY * math.cos(0.8))
+    _step(z, one, sf)
+    assert z.started and z.x_zmp == z.x_raw == pytest.approx(-H * math.tan(0.8))
+    assert z.vx_zmp == 0.0 and z.d_norm > DEFAULTS["D_ALIGN"]
+    assert z.mode == MODE_SEARCH_ALIGN and not z.latch.snap
+    _step(z, (False,) * 4, sf)                   # airborne: stopped
+    assert not z.started and z.x_zmp == 0.0
+    # back down, centred (level): starts at the centre, aligned -> Mode 2 (snap)
+    _step(z, one, (0.0, 0.0, GRAVITY))
+    assert z.started and z.x_zmp == pytest.approx(0.0) and z.mode == MODE_SNAP
 
 
 def test_anchoring_without_latch_never_hinges():
@@ -329,3 +354,4 @@ def test_kernel_computes_the_reference_anchoring(seq, latch, td_h):
                      "d_norm", "s_raw", "g_zmp", "e_x", "e_y", "mode", "n_legs", "a_vac"):
             assert getattr(ker, name) == getattr(ref, name), name
         assert ker.latch.snap == ref.latch.snap and ker.latch.c_solid == ref.latch.c_solid
+        assert ker.started == ref.started
