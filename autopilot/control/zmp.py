@@ -31,13 +31,17 @@ Readings of Algorithm 1 that the text leaves open (each is a parameter or a flag
   |a_max^-|: line 46 then yields a downward specific thrust of a_vac - (1 - K_grav_scale) ĝ.
 * c_solid counts consecutive cycles with N_legs >= 3 (line 24 resets the latch after 5 of them).
 * The FHAN runs only during the contact phase and starts at each touchdown from the first valid
-  estimate, x1 = (x_raw, y_raw), x2 = 0, the first with F_z >= ZMP_FZ_START (2 N, 5 sigma of the
-  accelerometer's 0.4 m/s^2 on m̂): before contact, and at the switch's 0.75 N, the raw estimate
-  is noise over the F_z floor. Until then the ZMP is unknown: Mode 1 with no ZMP torque, and
-  line 27 (alignment) cannot engage the latch. With N_legs = 0 (a bounce) the filter stops and
-  the next touchdown starts it again. So a one- or two-leg touchdown whose estimate lies outside
-  the band runs Mode 1 (the paper's "initial unlocked state"); restarting at (0, 0) made
-  d_norm = 0 on the first contact cycle and engaged Mode 2 at once.
+  estimate, x1 = (x_raw, y_raw), x2 = 0. Valid: F_z >= ZMP_FZ_START (2 N, 5 σ of the
+  accelerometer's 0.4 m/s² on m̂; at the switch's 0.75 N the estimate is noise over the F_z
+  floor) on ZMP_START_N (2) consecutive cycles: the IMU's low-pass (~1.6 ms) shows the first
+  cycle of a contact force only in part, and its estimate is that of the approach (seen at a
+  20°, 1 m/s one-leg touchdown: (0, 0) at 12 N, then (-0.32, 0.10) m at 87 N, the foot being
+  at (-0.24, 0)). Before the start the ZMP is unknown: Mode 1 with no ZMP torque, and line 27
+  (alignment) cannot engage the latch. The filter stops when the vehicle is airborne (N_legs = 0
+  and F_z below ZMP_FZ_START: the switches flicker during the impact's force spike, F_z stays
+  high there) and the next valid estimate starts it again. So a one- or two-leg touchdown whose
+  estimate lies outside the band runs Mode 1 (the paper's "initial unlocked state");
+  restarting at (0, 0) made d_norm = 0 on the first contact cycle and engaged Mode 2 at once.
   The raw estimate is clamped to |x|, |y| <= ZMP_CLAMP (1 m ≈ 4 l, beyond which every barrier
   is saturated anyway); not in the paper, a guard like the "early-exit hardware saturation
   guard" of the tanh barrier.
@@ -88,7 +92,8 @@ DEFAULTS: dict[str, float] = {
     "C_SOLID_N": 5.0,          # c_solid cycles of N_legs >= 3 that reset the latch (line 24)
     "FZ_MIN": 1e-5,            # F_z denominator floor [N] (App. D.1)
     "ZMP_CLAMP": 1.0,          # ours: |raw ZMP| clamp per axis [m] before the FHAN
-    "ZMP_FZ_START": 2.0,       # ours: F_z [N] of the first valid estimate, where the FHAN starts
+    "ZMP_FZ_START": 2.0,       # ours: F_z [N] of a valid estimate (5 σ of 0.4 m/s² on m̂)
+    "ZMP_START_N": 2.0,        # ours: consecutive valid estimates before the FHAN starts
 }
 #: the parameters only the phase latch uses (a variant without the latch leaves them out)
 LATCH_KEYS = ("D_ALIGN", "C_SNAP", "OMEGA_ANTI_SLIP", "C_SOLID_N")
@@ -316,6 +321,7 @@ class ZmpAnchoringReference:
         self.latch.reset()
         self.td.reset(0.0)
         self.started = False                # no valid estimate yet (module docstring)
+        self.n_valid = 0                    # consecutive cycles with F_z >= ZMP_FZ_START
         self.fixed[:] = np.nan
         self._gyro_prev = None
         self.x_raw = self.y_raw = self.f_z = 0.0
@@ -359,11 +365,15 @@ class ZmpAnchoringReference:
         xr = c if xr > c else (-c if xr < -c else xr)
         yr = c if yr > c else (-c if yr < -c else yr)
         self.x_raw, self.y_raw, self.f_z = xr, yr, fz
-        if n_legs == 0:                         # airborne: the next touchdown restarts it
+        fz_start = p["ZMP_FZ_START"]
+        if not self.started:
+            self.n_valid = self.n_valid + 1 if fz >= fz_start else 0
+            if self.n_valid >= p["ZMP_START_N"]:    # the first valid estimate
+                self.td.lock((xr, yr), 0.0)
+                self.started = True
+        elif n_legs == 0 and fz < fz_start:     # airborne: the next touchdown restarts it
             self.started = False
-        elif not self.started and fz >= p["ZMP_FZ_START"]:
-            self.td.lock((xr, yr), 0.0)         # the first valid estimate
-            self.started = True
+            self.n_valid = 0
         if self.started:
             (x, y), (vx, vy) = self.td.step_lists((xr, yr))
             # Lines 5-21: penetration, barrier, rational expansion, ZMP error.
@@ -427,12 +437,12 @@ IN = struct.Struct(f"<{N_IN}d")         # packs `inp`
 # `prm`
 (_P_EPS, _P_BETA, _P_ALPHA, _P_GBASE, _P_GBOOST, _P_KINV, _P_KDD, _P_KKIN, _P_CBASE, _P_CMAX,
  _P_CSNAP, _P_KGRAV, _P_FZMIN, _P_CLAMP, _P_HCOM, _P_L, _P_DT, _P_TDR, _P_TDH, _P_HINGE, _P_LATCH,
- _P_NSOLID, _P_DALIGN, _P_FZSTART, _N_PRM) = range(25)
+ _P_NSOLID, _P_DALIGN, _P_FZSTART, _P_STARTN, _N_PRM) = range(26)
 # `st`: the previous gyro and whether there is one, the FHAN's x1, x2 (2 each), L_snap, c_solid,
-# whether the FHAN has started, then what `ZmpAnchoringReference` keeps for telemetry (in `_TEL`
-# order) and `fixed` (4)
-(_S_GP, _S_HAVE_GP, _S_X1, _S_X2, _S_SNAP, _S_CSOLID, _S_STARTED, _S_TEL) = (0, 3, 4, 6, 8, 9, 10,
-                                                                             11)
+# whether the FHAN has started and the valid estimates counted towards it, then what
+# `ZmpAnchoringReference` keeps for telemetry (in `_TEL` order) and `fixed` (4)
+(_S_GP, _S_HAVE_GP, _S_X1, _S_X2, _S_SNAP, _S_CSOLID, _S_STARTED, _S_NVALID, _S_TEL) = (
+    0, 3, 4, 6, 8, 9, 10, 11, 12)
 _TEL = ("x_raw", "y_raw", "f_z", "x_zmp", "y_zmp", "vx_zmp", "vy_zmp", "d_x", "d_y", "d_norm",
         "s_raw", "g_zmp", "e_x", "e_y", "mode", "n_legs", "a_vac")
 _S_FIXED = _S_TEL + len(_TEL)
@@ -553,11 +563,14 @@ def _zmp_cycle(inp, prm, st, out):
     xr = c if xr > c else (-c if xr < -c else xr)
     yr = c if yr > c else (-c if yr < -c else yr)
     # the FHAN (`TrackingDifferentiator.step_lists`) from the first valid estimate
-    if n_legs == 0:
+    if st[_S_STARTED] < 0.5:
+        st[_S_NVALID] = st[_S_NVALID] + 1.0 if fz >= prm[_P_FZSTART] else 0.0
+        if st[_S_NVALID] >= prm[_P_STARTN]:
+            st[_S_X1], st[_S_X1 + 1], st[_S_X2], st[_S_X2 + 1] = xr, yr, 0.0, 0.0
+            st[_S_STARTED] = 1.0
+    elif n_legs == 0 and fz < prm[_P_FZSTART]:
         st[_S_STARTED] = 0.0
-    elif st[_S_STARTED] < 0.5 and fz >= prm[_P_FZSTART]:
-        st[_S_X1], st[_S_X1 + 1], st[_S_X2], st[_S_X2 + 1] = xr, yr, 0.0, 0.0
-        st[_S_STARTED] = 1.0
+        st[_S_NVALID] = 0.0
     started = st[_S_STARTED] >= 0.5
     l = prm[_P_L]
     if started:
@@ -633,7 +646,8 @@ class ZmpAnchoring(ZmpAnchoringReference):
                         p["K_INV_COMP"], p["K_D_DIV"], p["K_KIN"], p["C_BASE"], p["C_MAX"],
                         p["C_SNAP"], p["K_GRAV_SCALE"], p["FZ_MIN"], p["ZMP_CLAMP"],
                         af.contact_plane_depth, af.arm, self.dt, self.td.r, self.td.h,
-                        self.f_hinge, lt.enabled, lt.n_solid, lt.d_align, p["ZMP_FZ_START"])
+                        self.f_hinge, lt.enabled, lt.n_solid, lt.d_align, p["ZMP_FZ_START"],
+                        p["ZMP_START_N"])
 
     def reset(self) -> None:
         super().reset()
@@ -649,7 +663,7 @@ class ZmpAnchoring(ZmpAnchoringReference):
          self.a_vac, f0, f1, f2, f3) = st[_S_TEL:].tolist()
         self.mode, self.n_legs = int(mode), int(n_legs)
         self.latch.snap, self.latch.c_solid = bool(st[_S_SNAP] >= 0.5), int(st[_S_CSOLID])
-        self.started = bool(st[_S_STARTED] >= 0.5)
+        self.started, self.n_valid = bool(st[_S_STARTED] >= 0.5), int(st[_S_NVALID])
         tx, ty, e_pz, hold, hinged = self.out.tolist()
         fixed = None
         if hinged >= 0.5:

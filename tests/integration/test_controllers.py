@@ -1,8 +1,9 @@
-"""The paper's controllers (`proposed`, `no_nn`) flown closed loop in the real lockstep stack.
+"""The paper's controllers flown closed loop in the real lockstep stack.
 
 Real processes, the full plant (per-flight perturbation, ESC, BEMT, ground effect, LuGre,
-IMU and estimator noise and delays): three hover flights and the steep sweep, each flown once
-per module and shared by the tests (~3 min). Lockstep flights are deterministic for a seed; the
+IMU and estimator noise and delays): three hover flights, the README flight with all four
+controllers, a one-leg touchdown through Algorithm 1's Mode 1 and the steep sweep, each flown
+once per module and shared by the tests (~4 min). Lockstep flights are deterministic for a seed; the
 figures measured when the tests were written:
 
 * hover above the platform with a 0.1 m CoM offset (scenarios/hover-com-offset.toml:
@@ -140,6 +141,87 @@ def steep_scenario(variant: str, case: dict) -> dict:
 
 def impact_speed(r) -> float:
     return float(np.linalg.norm(r.outcome.v_impact))
+
+
+def control_cycles(path: Path) -> list[dict]:
+    """The autopilot/control internals of the contact phase, with their time, in order."""
+    out = []
+    with open(path, "rb") as f:
+        for _s, ch, m in make_reader(f).iter_messages(log_time_order=True):
+            if ch.topic.endswith("/autopilot/control"):
+                c = json.loads(m.data)
+                if c["internals"].get("contact"):
+                    out.append({"t": c["t"], **c["internals"]})
+    return out
+
+
+def tilt_at(path: Path, t: float) -> float:
+    """The true tilt (body z from world z) [deg] at the first truth sample at or after t."""
+    with open(path, "rb") as f:
+        for _s, ch, m in make_reader(f).iter_messages(log_time_order=True):
+            if ch.topic.endswith("/vehicle/truth"):
+                c = json.loads(m.data)
+                if c["t"] >= t:
+                    _w, x, y, _z = c["q"]
+                    return float(np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1, 1))))
+    raise AssertionError(f"no truth sample after t = {t} s in {path}")
+
+
+# The README flight (10°, 1 m/s, vertical, high friction, seed 1) with each controller: all
+# four fly the approach on the same state filter (StateFilter) over the same plant draw, so they
+# meet the surface alike. Measured (this commit): impact speeds and tilts in the commit body.
+ALIKE_SEED = 1
+ALIKE_SPEED_TOL = 0.10       # [m/s] between the fastest and the slowest impact
+ALIKE_TILT_TOL = 2.0         # [deg] between the largest and the smallest tilt at impact
+CONTROLLERS = ("baseline", "no_nn", "no_rules", "proposed")
+
+
+@pytest.fixture(scope="module")
+def alike(tmp_path_factory):
+    d = tmp_path_factory.mktemp("alike")
+    return {v: Flight(scenario(v, seed=ALIKE_SEED), log_dir=d, log_name=f"alike-{v}.mcap",
+                      verbose=False).run() for v in CONTROLLERS}
+
+
+def test_all_four_meet_the_surface_alike(alike):
+    """Issue 16 item 7: the same seed, the same estimate -> the same impact (speed and attitude
+    within ALIKE_SPEED_TOL, ALIKE_TILT_TOL), so the outcomes compare the touchdown logic."""
+    speed = {v: impact_speed(r) for v, r in alike.items()}
+    tilt = {v: tilt_at(r.log, r.outcome.t_impact) for v, r in alike.items()}
+    assert all(r.outcome.t_impact is not None for r in alike.values()), speed
+    assert max(speed.values()) - min(speed.values()) <= ALIKE_SPEED_TOL, speed
+    assert max(tilt.values()) - min(tilt.values()) <= ALIKE_TILT_TOL, tilt
+    for v in CONTROLLERS:
+        assert speed[v] == pytest.approx(1.0, abs=0.1), (v, speed)
+
+
+# A one-leg touchdown (20°, 1 m/s, vertical approach, level: the uphill leg touches first;
+# seed 1): the ZMP filter starts at the first valid estimate, outside the polygon, and
+# Algorithm 1 runs Mode 1 (Search & Align) with its ZMP torque before Mode 2. Measured: Mode 1
+# for 109 ms on one leg, then the perch on three (stabilised 0.17 s after impact).
+MODE1 = {"incline_deg": 20.0, "impact_speed": 1.0, "seed": 1}
+MODE1_MIN_S = 0.02           # at least this long in Mode 1 with a known ZMP outside the band
+
+
+@pytest.fixture(scope="module")
+def one_leg(tmp_path_factory):
+    d = tmp_path_factory.mktemp("mode1")
+    r = Flight(steep_scenario("proposed", MODE1), log_dir=d, log_name="mode1-proposed.mcap",
+               verbose=False).run()
+    return r, control_cycles(r.log)
+
+
+def test_a_one_leg_touchdown_goes_through_mode_1_before_mode_2(one_leg):
+    """Alg. 1 lines 31-35 then 37-42, read from the log's autopilot/control internals."""
+    r, cycles = one_leg
+    assert cycles, "no contact phase in the log"
+    first_mode2 = next((i for i, c in enumerate(cycles) if c["latch_mode"] in (2.0, 3.0)), None)
+    assert first_mode2 is not None, "never reached Mode 2"
+    searching = [c for c in cycles[:first_mode2]
+                 if c["latch_mode"] == 1.0 and 1 <= c["n_legs"] <= 2 and c["d_norm"] >= 0.005
+                 and (c["tau_zmp_x"], c["tau_zmp_y"]) != (0.0, 0.0)]
+    assert len(searching) * 1e-3 >= MODE1_MIN_S, (len(searching), cycles[:5])
+    assert r.outcome.success, r.outcome
 
 
 @pytest.fixture(scope="module")

@@ -259,9 +259,12 @@ def _step(z, switches, sf, thrust=0.0):
 def test_anchoring_modes_and_reverse_idle_hinge():
     z = ZmpAnchoring(NOMINAL, DEFAULTS)
     one = (True, False, False, False)
-    sf_out = (-GRAVITY * math.sin(0.9), 0.0, GRAVITY * math.cos(0.9))   # x = h tan 0.9 ≈ 0.32 m
-    # first contact with a valid estimate (F_z = g cos 0.9 ≈ 6.1 N): the filter starts there,
+    # x = h tan 0.9 ≈ 0.32 m with F_z = 4 g cos 0.9 ≈ 24 N (a touchdown's force spike)
+    sf_out = (-4 * GRAVITY * math.sin(0.9), 0.0, 4 * GRAVITY * math.cos(0.9))
+    # first contact with valid estimates (F_z >= ZMP_FZ_START, twice): the filter starts there,
     # outside the polygon -> Mode 1 (Search & Align) with a nose-up restoring torque
+    _step(z, one, sf_out)
+    assert not z.started and z.mode == MODE_SEARCH_ALIGN and not z.latch.snap
     tx, ty, e_pz, hold_vz, fixed = _step(z, one, sf_out)
     assert z.mode == MODE_SEARCH_ALIGN and not z.latch.snap and fixed is None and not hold_vz
     assert z.x_zmp == z.x_raw == pytest.approx(H * math.tan(0.9)) and z.d_norm > 0.05
@@ -270,11 +273,12 @@ def test_anchoring_modes_and_reverse_idle_hinge():
     for _ in range(1500):                       # stays in Mode 1 while the ZMP is outside
         _step(z, one, sf_out)
     assert z.mode == MODE_SEARCH_ALIGN
-    _step(z, (False,) * 4, sf_out)              # a bounce (N_legs = 0): the filter stops
+    _step(z, (False,) * 4, (0.0, 0.0, 0.0))     # a bounce (N_legs = 0, no force): it stops
     assert not z.latch.snap and z.mode == MODE_SEARCH_ALIGN and not z.started
-    # level and centred with two legs: aligned -> latch -> snap, hinge on legs 1 and 2
+    # level and centred with two legs (valid twice): aligned -> latch -> snap, hinge on legs 1, 2
     z2 = ZmpAnchoring(NOMINAL, DEFAULTS)
-    tx, ty, e_pz, hold_vz, fixed = _step(z2, (True, True, False, False), (0.0, 0.0, GRAVITY))
+    for _ in range(2):
+        tx, ty, e_pz, hold_vz, fixed = _step(z2, (True, True, False, False), (0.0, 0.0, GRAVITY))
     assert z2.mode == MODE_SNAP and hold_vz and (tx, ty) == (0.0, 0.0)
     f_idle = -NOMINAL.k_b_rev * DEFAULTS["OMEGA_ANTI_SLIP"] ** 2
     assert fixed[0] == pytest.approx(f_idle) and fixed[1] == pytest.approx(f_idle)
@@ -297,21 +301,27 @@ def test_the_zmp_filter_starts_at_the_first_valid_estimate(kernel):
     z = (ZmpAnchoring if kernel else ZmpAnchoringReference)(NOMINAL, DEFAULTS)
     one = (False, False, True, False)           # leg 3, at (-l, 0)
     fz0 = DEFAULTS["ZMP_FZ_START"]
-    weak = (0.0, 0.0, 0.5 * fz0)                # F_z = m̂ a_z = 1 N: the switch's first touch
+    weak = (0.0, 0.0, 0.5 * fz0)                # F_z = m̂ a_z = half the threshold
     for _ in range(3):
         tx, ty, _, hold_vz, fixed = _step(z, one, weak)
         assert z.mode == MODE_SEARCH_ALIGN and not z.latch.snap and not z.started
         assert (tx, ty, z.d_norm, z.x_zmp) == (0.0, 0.0, 0.0, 0.0) and fixed is None
     # loaded at the foot: the raw ZMP is at x = -h tan 0.8 ≈ -0.26 m, past the vertex
-    sf = (GRAVITY * math.sin(0.8), 0.0, GRAVITY * math.cos(0.8))
+    k = 1.2 * fz0 / (GRAVITY * math.cos(0.8))   # F_z = 1.2 ZMP_FZ_START
+    sf = (k * GRAVITY * math.sin(0.8), 0.0, k * GRAVITY * math.cos(0.8))
+    _step(z, one, sf)
+    assert not z.started and z.mode == MODE_SEARCH_ALIGN       # one valid estimate: not yet
     _step(z, one, sf)
     assert z.started and z.x_zmp == z.x_raw == pytest.approx(-H * math.tan(0.8))
     assert z.vx_zmp == 0.0 and z.d_norm > DEFAULTS["D_ALIGN"]
     assert z.mode == MODE_SEARCH_ALIGN and not z.latch.snap
-    _step(z, (False,) * 4, sf)                   # airborne: stopped
+    _step(z, (False,) * 4, sf)                   # the switch flickers, the force stays: runs on
+    assert z.started and z.x_zmp != 0.0
+    _step(z, (False,) * 4, weak)                 # airborne: stopped
     assert not z.started and z.x_zmp == 0.0
     # back down, centred (level): starts at the centre, aligned -> Mode 2 (snap)
-    _step(z, one, (0.0, 0.0, GRAVITY))
+    for _ in range(2):
+        _step(z, one, (0.0, 0.0, 1.2 * fz0))
     assert z.started and z.x_zmp == pytest.approx(0.0) and z.mode == MODE_SNAP
 
 
@@ -354,4 +364,4 @@ def test_kernel_computes_the_reference_anchoring(seq, latch, td_h):
                      "d_norm", "s_raw", "g_zmp", "e_x", "e_y", "mode", "n_legs", "a_vac"):
             assert getattr(ker, name) == getattr(ref, name), name
         assert ker.latch.snap == ref.latch.snap and ker.latch.c_solid == ref.latch.c_solid
-        assert ker.started == ref.started
+        assert ker.started == ref.started and ker.n_valid == ref.n_valid
