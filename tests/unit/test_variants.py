@@ -321,3 +321,20 @@ def test_variant_names_without_importing_are_the_registry(tmp_path):
                           "variant_names; variant_names(); print('numba' in sys.modules)"],
                          capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "False", out.stderr
+
+
+def test_the_contracts_table_declares_the_variants_and_their_parts():
+    """landing_contract/controllers.py (what the ground station checks) against the variants'
+    own tables, and its per-part groups against `proposed.PARTS`."""
+    from autopilot.control.proposed import PARTS
+    from landing_contract import controllers as c
+    for name, cls in REGISTRY.items():
+        table = c.VARIANTS[name]
+        assert set(cls.defaults) == set(table), name
+        for k, v in cls.defaults.items():
+            assert table[k].default == v and v in table[k].range, (name, k)
+    assert set(c.PHASE_LATCH) == set(PARTS["phase_latch"].params)
+    assert set(c.DYNAMIC_GAIN) == set(PARTS["dynamic_gain"].params)
+    assert set(c.NN) == set(PARTS["network"].params)
+    assert set(c.STATIC_LEAKAGE) == set(PARTS["dynamic_leakage"].adds)
+    assert set(c.STATE_FILTER) <= set(c.CASCADE) and set(c.STATE_FILTER) <= set(c.VARIANTS["baseline"])
