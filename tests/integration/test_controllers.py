@@ -169,10 +169,12 @@ def tilt_at(path: Path, t: float) -> float:
 
 # The README flight (10°, 1 m/s, vertical, high friction, seed 1) with each controller: all
 # four fly the approach on the same state filter (StateFilter) over the same plant draw, so they
-# meet the surface alike. Measured (this commit): impact speeds and tilts in the commit body.
+# meet the surface alike. Measured: impact speed 1.00 (baseline), 0.99 m/s (the three cascade
+# variants), tilt at impact 0.09° (baseline), 0.39-0.40°; the cascade variants touch at the
+# same instant (9.859 s), baseline 0.54 s later (its PD tracks the approach differently).
 ALIKE_SEED = 1
-ALIKE_SPEED_TOL = 0.10       # [m/s] between the fastest and the slowest impact
-ALIKE_TILT_TOL = 2.0         # [deg] between the largest and the smallest tilt at impact
+ALIKE_SPEED_TOL = 0.05       # [m/s] between the fastest and the slowest impact
+ALIKE_TILT_TOL = 1.0         # [deg] between the largest and the smallest tilt at impact
 CONTROLLERS = ("baseline", "no_nn", "no_rules", "proposed")
 
 
