@@ -549,7 +549,8 @@ class CascadeController(Controller):
 @register("proposed")
 class Proposed(CascadeController):
     """ZMP anchoring + MRAC-NN + the rules: dynamic gain and leakage, phase latch, TD lock,
-    contact gain expansion (§2.3)."""
+    contact gain expansion (§2.3). The paper (§3.2, Task 1): "The Proposed (ZMP + NN + Rules)
+    architecture successfully merges all subsystems"; it removes nothing."""
 
     removes = frozenset()
     features = Features.without(removes)
