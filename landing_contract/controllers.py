@@ -37,6 +37,13 @@ class Param:
     range: Range
 
 
+#: the state filter every variant flies on (autopilot/control/estimation.py StateFilter)
+STATE_FILTER: dict[str, Param] = {
+    "SF_ON": Param(1.0, SWITCH),
+    "SF_SIG_A": Param(0.4, POSITIVE), "SF_SIG_G": Param(0.015, POSITIVE),
+    "SF_SIG_P": Param(0.02, POSITIVE), "SF_SIG_Q": Param(0.005, POSITIVE),
+    "SF_SIG_V": Param(0.05, POSITIVE),
+}
 #: `baseline`: the cascade PID (autopilot/control/pd.py) and its touchdown reverse thrust
 PD: dict[str, Param] = {
     "BL_REV_FRAC": Param(1.0, POSITIVE), "PD_ACC_MAX": Param(8.0, POSITIVE),
@@ -79,24 +86,31 @@ CASCADE: dict[str, Param] = {
     "LPF_OUT_HZ": Param(8.0, POSITIVE), "LPF_OUT_ZETA": Param(0.7071, POSITIVE),
     "PHI_MAX": Param(1.0471975511965976, POSITIVE), "REF_TD_FF": Param(0.0, SWITCH),
     "REF_TD_H": Param(0.05, POSITIVE), "REF_TD_ON": Param(1.0, SWITCH),
-    "REF_TD_R": Param(3.0, POSITIVE), "SF_ON": Param(1.0, SWITCH),
-    "SF_SIG_A": Param(0.4, POSITIVE), "SF_SIG_G": Param(0.015, POSITIVE),
-    "SF_SIG_P": Param(0.02, POSITIVE), "SF_SIG_Q": Param(0.005, POSITIVE),
-    "SF_SIG_V": Param(0.05, POSITIVE), "TAU_Z_MAX": Param(0.2, POSITIVE),
+    "REF_TD_R": Param(3.0, POSITIVE), "TAU_Z_MAX": Param(0.2, POSITIVE),
     "TD_ATT_H": Param(0.005, POSITIVE), "TD_ATT_R": Param(50.0, POSITIVE),
     "T_MIN_FLIGHT": Param(0.4, POSITIVE), "U1_INNER_FULL": Param(1.0, SWITCH),
     "YAW_JR_COMP": Param(1.0, SWITCH), "ZMP_CLAMP": Param(1.0, POSITIVE),
     "ZMP_EPS": Param(0.02, POSITIVE), "ZMP_TD_H": Param(0.127, POSITIVE),
     "ZMP_TD_R": Param(6100.0, POSITIVE), "Z_B": Param(16.43, POSITIVE),
+    "ZMP_FZ_START": Param(2.0, POSITIVE), "ZMP_START_N": Param(2.0, POSITIVE),
+    "ALPHA_PD": Param(1.7875, POSITIVE),
+    **STATE_FILTER,
 }
-#: Alg. 1"s anchoring rules (`proposed`, `no_nn`)
-ZMP_RULES: dict[str, Param] = {
-    "ALPHA_PD": Param(1.7875, POSITIVE), "C_SNAP": Param(0.72, POSITIVE),
-    "C_SOLID_N": Param(5.0, POSITIVE), "D_ALIGN": Param(0.005, POSITIVE),
-    "OMEGA_ANTI_SLIP": Param(174.1, POSITIVE),
+# The parts an ablation removes (autopilot/control/proposed.py PARTS), each with the
+# parameters only it uses; tests/unit/test_variants.py checks the two agree.
+#: the phase latch, Alg. 1 lines 24-29, 38-40 (`proposed`, `no_nn`)
+PHASE_LATCH: dict[str, Param] = {
+    "C_SNAP": Param(0.72, POSITIVE), "C_SOLID_N": Param(5.0, POSITIVE),
+    "D_ALIGN": Param(0.005, POSITIVE), "OMEGA_ANTI_SLIP": Param(174.1, POSITIVE),
 }
-#: the MRAC-NN, Eq. 10-19 (`proposed`, `no_rules`)
+#: the dynamic gain expansion, Eq. 12 (`proposed`, `no_nn`)
+DYNAMIC_GAIN: dict[str, Param] = {
+    "ETA_S": Param(32.86, POSITIVE), "K_S": Param(0.294, POSITIVE),
+    "K_SAFE": Param(49.3, POSITIVE),
+}
+#: the network: Ŵ, V̂, ĉ1 and their laws, Eq. 10-19, Remark 1's α_mrac (`proposed`, `no_rules`)
 NN: dict[str, Param] = {
+    "ALPHA_MRAC": Param(28.0, POSITIVE),
     "C1_MAX": Param(100.0, POSITIVE), "GAMMA_C1": Param(22.5, POSITIVE),
     "GAMMA_V": Param(0.0014, POSITIVE), "GAMMA_W_RP": Param(10.0, POSITIVE),
     "GAMMA_W_SCALE": Param(0.0014, POSITIVE), "GAMMA_W_XY": Param(1.0, POSITIVE),
@@ -104,23 +118,18 @@ NN: dict[str, Param] = {
     "NN_LEAK_MX": Param(0.0, POSITIVE), "NN_V_INIT": Param(0.1, POSITIVE),
     "SIGMA_C1": Param(3.0, POSITIVE),
 }
-#: `proposed` alone: the MRAC"s robustifier and the anchoring"s safety gains
-PROPOSED_ONLY: dict[str, Param] = {
-    "ALPHA_MRAC": Param(28.0, POSITIVE), "ETA_S": Param(32.86, POSITIVE),
-    "K_S": Param(0.294, POSITIVE), "K_SAFE": Param(49.3, POSITIVE),
-}
-#: `no_rules` alone
-NO_RULES_ONLY: dict[str, Param] = {
+#: the static leakage that replaces the dynamic one in the conventional MRAC (`no_rules`)
+STATIC_LEAKAGE: dict[str, Param] = {
     "KAPPA_STATIC": Param(0.1, POSITIVE),
 }
 
 
 #: variant -> its parameters, the autopilot's `Controller.defaults` of that variant
 VARIANTS: dict[str, dict[str, Param]] = {
-    "baseline": PD,
-    "no_nn": {**CASCADE, **ZMP_RULES},
-    "no_rules": {**CASCADE, **NN, **NO_RULES_ONLY},
-    "proposed": {**CASCADE, **ZMP_RULES, **NN, **PROPOSED_ONLY},
+    "baseline": {**PD, **STATE_FILTER},
+    "no_nn": {**CASCADE, **PHASE_LATCH, **DYNAMIC_GAIN},
+    "no_rules": {**CASCADE, **NN, **STATIC_LEAKAGE},
+    "proposed": {**CASCADE, **PHASE_LATCH, **DYNAMIC_GAIN, **NN},
 }
 #: every parameter of any variant (a name means the same thing in every variant that has it)
 PARAMS: dict[str, Param] = {k: v for table in VARIANTS.values() for k, v in table.items()}
