@@ -216,17 +216,26 @@ def test_a_stranger_on_the_hil_link_is_not_heard(hil_end):
     stranger.send_raw(_sample_frames(stranger.mav, 5, (0, 0, -9.8), (0, 0, 0), (0, 0, 0), q, (0, 0, 0),
                                      (0, 0, 0), 0), local(client.link.port))
     stranger.send([hil.reset_message(0)], local(client.link.port))
-    client.link.wait(0.5)
-    time.sleep(0.05)
-    assert client.poll() == [] and client.link.dropped["stranger"] == n + 2
+    got, end = [], time.monotonic() + 5.0
+    while client.link.dropped["stranger"] < n + 2 and time.monotonic() < end:
+        client.link.wait(0.1)
+        got += client.poll()
+    assert got == [] and client.link.dropped["stranger"] == n + 2
     # the same from the vehicle's address, but with another system id: dropped too
     wrong = d.MAVLink(None, srcSystem=7, srcComponent=hil.COMP_VEHICLE)
+    ids = client.link.dropped["ids"]
     vehicle.send_raw(hil.reset_message(0).pack(wrong), local(client.link.port))
-    client.link.wait(0.5)
-    assert client.poll() == [] and client.link.dropped["ids"] >= 1
+    end = time.monotonic() + 5.0
+    while client.link.dropped["ids"] == ids and time.monotonic() < end:
+        client.link.wait(0.1)
+        got += client.poll()
+    assert got == [] and client.link.dropped["ids"] == ids + 1
     vehicle.send([hil.reset_message(0)], local(client.link.port))
-    client.link.wait(0.5)
-    assert client.poll() == [RESET]
+    end = time.monotonic() + 5.0
+    while not got and time.monotonic() < end:
+        client.link.wait(0.1)
+        got += client.poll()
+    assert got == [RESET]
 
 
 # -- the HIL link, the vehicle's end ------------------------------------------------------------
