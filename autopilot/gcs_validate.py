@@ -26,11 +26,21 @@ def _finite(x: float, limit: float = ANY_MAX) -> bool:
     return math.isfinite(x) and abs(x) <= limit
 
 
+# the params (0-based) each of these commands reads: the others are unused, and MAVSDK sends
+# them as NaN (its "unused"), so a NaN there is not a value
+_READS = {d.MAV_CMD_COMPONENT_ARM_DISARM: (0, 1), d.MAV_CMD_DO_SET_MODE: (0, 1, 2),
+          d.MAV_CMD_MISSION_START: (0, 1), d.MAV_CMD_REQUEST_MESSAGE: (0,),
+          d.MAV_CMD_SET_MESSAGE_INTERVAL: (0, 1), d.MAV_CMD_GET_MESSAGE_INTERVAL: (0,),
+          d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: (0,), d.MAV_CMD_REQUEST_PROTOCOL_VERSION: (0,),
+          d.MAV_CMD_GET_HOME_POSITION: ()}
+
+
 def command_params(cmd: int, p: list[float]) -> str:
     """'' if a COMMAND_LONG/INT's params (p[4:7] already in metres) can be handed on."""
+    reads = _READS.get(cmd)
     for i, x in enumerate(p):
         if x != x:
-            if cmd in _NAV_NAN_OK and i >= 3:
+            if (cmd in _NAV_NAN_OK and i >= 3) or (reads is not None and i not in reads):
                 continue
             return f"command {cmd}: param{i + 1} is NaN"
         if not _finite(x):

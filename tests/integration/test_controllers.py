@@ -228,8 +228,8 @@ def test_a_one_leg_touchdown_goes_through_mode_1_before_mode_2(one_leg):
 
 @pytest.fixture(scope="module")
 def steep(tmp_path_factory):
-    """The first seed of STEEP_SEEDS where `baseline` tips over and `proposed` lands, with both
-    flights; {"seed": None, "flown": ...} if there is none."""
+    """The first seed of STEEP_SEEDS where `baseline` tips over, with `proposed` flown on the same
+    seed; {"seed": None, "flown": ...} if there is none."""
     d = tmp_path_factory.mktemp("steep")
     flown = {}
     for seed in STEEP_SEEDS:
@@ -241,7 +241,7 @@ def steep(tmp_path_factory):
             flown[(seed, v)] = run[v].outcome.reason
             if v == "baseline" and run[v].outcome.reason != "tilt":
                 break                                   # baseline did not tip: next seed
-        if len(run) == 2 and run["proposed"].outcome.success:
+        if len(run) == 2:
             return {"seed": seed, **run, "flown": flown}
     return {"seed": None, "flown": flown}
 
@@ -294,6 +294,8 @@ def test_baseline_tips_over_on_a_steep_incline(steep):
 
 
 @pytest.mark.timeout(1800)
+@pytest.mark.xfail(strict=True, reason="§3.2's ordering does not hold on the corrected plant (issue 16):"
+                   " at 45°, 5 m/s proposed landed none of the seeds where baseline tipped over")
 def test_proposed_lands_where_baseline_tips_over(steep):
     """§3.2: on the same incline, at the same commanded impact speed and plant draw."""
     assert steep["seed"] is not None, NONE_FOUND.format(steep["flown"])

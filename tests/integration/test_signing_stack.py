@@ -35,11 +35,11 @@ def test_only_the_keys_holder_commands_a_signed_stack(tmp_path):
         gs.link.send_raw(replay, to)
         plain.send_raw(replay, to)                       # the same signed bytes again
         end = time.monotonic() + 5.0
-        said = []
-        while time.monotonic() < end and not said:
+        said = []                     # reported once a second: the three may come in parts
+        while time.monotonic() < end and sum(int(t.split()[1]) for t in said) < 3:
             gs.poll(0.05)
             said = [t for t in gs.statustext if "badly signed" in t]
-        assert said and said[-1].startswith("rejected 3 ")
+        assert said and sum(int(t.split()[1]) for t in said) == 3, said
         assert not gs.heartbeat.base_mode & d.MAV_MODE_FLAG_SAFETY_ARMED
         assert wrong.recv() == [] and plain.recv() == []          # nothing signed reached them
     finally:
