@@ -28,11 +28,12 @@ def _finite(x: float, limit: float = ANY_MAX) -> bool:
 
 # the params (0-based) each of these commands reads: the others are unused, and MAVSDK sends
 # them as NaN (its "unused"), so a NaN there is not a value
-_READS = {d.MAV_CMD_COMPONENT_ARM_DISARM: (0, 1), d.MAV_CMD_DO_SET_MODE: (0, 1, 2),
+_READS = {d.MAV_CMD_COMPONENT_ARM_DISARM: (0,), d.MAV_CMD_DO_SET_MODE: (0, 1, 2),
           d.MAV_CMD_MISSION_START: (0, 1), d.MAV_CMD_REQUEST_MESSAGE: (0,),
           d.MAV_CMD_SET_MESSAGE_INTERVAL: (0, 1), d.MAV_CMD_GET_MESSAGE_INTERVAL: (0,),
           d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: (0,), d.MAV_CMD_REQUEST_PROTOCOL_VERSION: (0,),
-          d.MAV_CMD_GET_HOME_POSITION: ()}
+          d.MAV_CMD_GET_HOME_POSITION: (), d.MAV_CMD_NAV_TAKEOFF: (6,), d.MAV_CMD_NAV_LAND: (),
+          d.MAV_CMD_NAV_RETURN_TO_LAUNCH: ()}
 
 
 def command_params(cmd: int, p: list[float]) -> str:
