@@ -35,11 +35,6 @@ def vehicle_step(pub, t: float, x: dict) -> None:
     pub.put("vehicle/truth", t, {
         "p": p, "q": q, "v": x["v"], "w": x["w"], "omega": x["omega"], "thrust": x["thrust_np"],
         "f_n": x["f_n"], "on_platform": 0, "on_ground": 0, "body_contact": 0})
-    pub.put("vehicle/tf", t, {
-        "timestamp": {"sec": int(t), "nsec": int(round((t - int(t)) * 1e9))},
-        "parent_frame_id": "world", "child_frame_id": "vehicle",
-        "translation": {"x": p[0], "y": p[1], "z": p[2]},
-        "rotation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}})
     pub.put("vehicle/zmp", t, {"x": x["zx"], "y": x["zy"], "f_grf": 0.0, "in_contact": 0})
 
 

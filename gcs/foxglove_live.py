@@ -141,7 +141,7 @@ class LiveServer:
             t = float(s.get("t", 0.0))
             ns = int(round(t * 1e9))
             self._t = t
-            if suffix == "vehicle/tf":
+            if suffix == "vehicle/truth":
                 self.tf.log(fox.frame_transform(s), log_time=ns)
             elif suffix == "vehicle/episode":
                 self._on_episode(s)

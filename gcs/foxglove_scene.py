@@ -127,13 +127,14 @@ def contact_scene(truth: dict, world: dict, af: Airframe) -> fx.SceneUpdate:
                                                    id="contact_forces", arrows=arrows)])
 
 
-def frame_transform(tf: dict) -> fx.FrameTransform:
-    """The bus's vehicle/tf sample (foxglove.FrameTransform's fields in JSON) as the message."""
-    tr, rot = tf["translation"], tf["rotation"]
-    return fx.FrameTransform(timestamp=stamp(tf["t"]), parent_frame_id=tf["parent_frame_id"],
-                             child_frame_id=tf["child_frame_id"],
-                             translation=fx.Vector3(x=tr["x"], y=tr["y"], z=tr["z"]),
-                             rotation=fx.Quaternion(x=rot["x"], y=rot["y"], z=rot["z"], w=rot["w"]))
+def frame_transform(truth: dict) -> fx.FrameTransform:
+    """The vehicle's pose in the world of a vehicle/truth sample (q is w, x, y, z there) as
+    Foxglove's FrameTransform: the bus carries the pose once, the recorder and the live server
+    derive the 3D panel's transform from it."""
+    (px, py, pz), (qw, qx, qy, qz) = truth["p"], truth["q"]
+    return fx.FrameTransform(timestamp=stamp(truth["t"]), parent_frame_id="world",
+                             child_frame_id="vehicle", translation=fx.Vector3(x=px, y=py, z=pz),
+                             rotation=fx.Quaternion(x=qx, y=qy, z=qz, w=qw))
 
 
 def log(t: float, level, message: str, name: str) -> fx.Log:

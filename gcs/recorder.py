@@ -254,12 +254,11 @@ class Recorder:
             self.count[suffix] = self.count.get(suffix, 0) + 1
             self.t_latest = t
             ns = int(round(t * 1e9))
-            if suffix == "vehicle/tf":                   # Foxglove's FrameTransform, protobuf
-                self._fox_write(suffix, t, fox.frame_transform(sample))
-            else:
-                self.w.add_message(self._channel(suffix), log_time=ns, publish_time=ns, data=payload,
-                                   sequence=seq & 0xFFFFFFFF)
+            self.w.add_message(self._channel(suffix), log_time=ns, publish_time=ns, data=payload,
+                               sequence=seq & 0xFFFFFFFF)
             self._pending += 1
+            if suffix == "vehicle/truth":                # Foxglove's FrameTransform, protobuf
+                self._fox_write("vehicle/tf", t, fox.frame_transform(sample))
             if suffix == "vehicle/truth" and self._world is not None and t >= self._next_scene:
                 self._next_scene = t + fox.SCENE_PERIOD_S
                 self._fox_write("scene", t, fox.contact_scene(sample, self._world, self._airframe))

@@ -87,20 +87,6 @@ for _role in ("vehicle", "autopilot"):
         "last_seq": {"type": "object", "description": "key -> last sequence number sent"}},
         "Sent once when a publisher closes.")
 
-# Foxglove's well-known schema (foxglove.FrameTransform, JSON encoding), so Foxglove shows the
-# vehicle in 3D without configuration.
-FOXGLOVE_FRAME_TRANSFORM = {
-    "title": "foxglove.FrameTransform", "type": "object",
-    "properties": {
-        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"},
-                                                        "nsec": {"type": "integer"}}},
-        "parent_frame_id": {"type": "string"}, "child_frame_id": {"type": "string"},
-        "translation": {"type": "object", "properties": {k: _num for k in "xyz"}},
-        "rotation": {"type": "object", "properties": {k: _num for k in "xyzw"}},
-    },
-}
-SCHEMAS["vehicle/tf"] = FOXGLOVE_FRAME_TRANSFORM
-
 
 def schema_name(suffix: str) -> str:
     return SCHEMAS[suffix]["title"]
@@ -163,7 +149,7 @@ EOS_ACK_S = 1.5
 
 
 # keys published every cycle travel in batches of this many samples
-BATCH = {"vehicle/truth": 20, "vehicle/tf": 20, "vehicle/zmp": 20, "autopilot/status": 20, "autopilot/control": 20}
+BATCH = {"vehicle/truth": 20, "vehicle/zmp": 20, "autopilot/status": 20, "autopilot/control": 20}
 
 
 def encode(sample: dict) -> bytes:

@@ -75,12 +75,24 @@ class LuGre:
         self.reset()
 
     def reset(self) -> None:
-        self._z = [[0.0, 0.0] for _ in range(self.n)]
+        self.z = np.zeros((self.n, 2))     # ζ_i: the compiled twin (step_kernels) updates it too
 
     @property
     def bristle(self) -> np.ndarray:
         """ζ (n_legs, 2) [m]."""
-        return np.array(self._z)
+        return self.z.copy()
+
+    def record(self, legs_b, t12) -> np.ndarray:
+        """The parameters, the feet (body frame) and the platform's tangents (t1, t2 as
+        columns) as `step_kernels.LUGRE`, for the compiled bound."""
+        from .step_kernels import LUGRE
+
+        p, rec = self.p, np.zeros(1, LUGRE)
+        for k in ("sigma0", "sigma1", "sigma2", "v_s", "mu_s", "mu_k"):
+            rec[k] = getattr(p, k)
+        rec["damping_mass"] = math.nan if p.damping_mass is None else p.damping_mass
+        rec["legs"], rec["t12"] = legs_b, t12
+        return rec
 
     def step(self, v_t, f_n, dt: float) -> np.ndarray:
         """Advance the bristles over dt and return the friction on the vehicle (n_legs, 2) [N].
@@ -101,7 +113,7 @@ class LuGre:
         m_d = p.damping_mass
         out = []
         for i in range(self.n):
-            z = self._z[i]
+            z = self.z[i]
             lam = fn[i]
             if lam <= 0.0:
                 z[0] = z[1] = 0.0
@@ -109,7 +121,7 @@ class LuGre:
                 continue
             vx, vy = vs[i]
             speed = math.sqrt(vx * vx + vy * vy)
-            zx, zy = z
+            zx, zy = float(z[0]), float(z[1])
             x = speed * inv_vs
             g = mu_k + dmu * math.exp(-x * x)
             adt = s0 * speed / g * dt

@@ -52,7 +52,7 @@ import pybullet as pb
 
 from landing_contract.airframe import GRAVITY, Airframe, speed_from_command
 from landing_contract.hil import SensorSample
-from landing_contract.linalg import cross3, matrix_to_quat, quat_to_matrix
+from landing_contract.linalg import matrix_to_quat, quat_to_matrix
 from landing_contract.scenario import PLANT_EFFECTS, PLATFORM_THICKNESS
 
 from . import ground_effect, perturbation, step_kernels as sk
@@ -287,6 +287,7 @@ class VehicleModel:
         self._raw = np.empty(13)
         self._no_prev = np.empty(0)
         self.state = self._snapshot(0.0, None)
+        self._lugre_rec = None if self.lugre is None else self.lugre.record(self._legs_b, self._t12)
         self._compile()
 
     def _compile(self) -> None:
@@ -296,6 +297,9 @@ class VehicleModel:
             self.esc.rec, self.esc.hist, self.esc.ar, np.zeros((0, 4)), np.zeros(8))
         sk.rotor_step(np.zeros(4), False, self.state.vec.copy(), *(x.copy() for x in e),
                       self.aero.rec.copy(), self.dt, np.empty(sk.ROTOR_SIZE))
+        if self.lugre is not None:
+            sk.lugre_bound(self.state.vec.copy(), np.zeros(4), self.lugre.z.copy(),
+                           self._lugre_rec.copy(), self.dt)
 
     # -- set-up -------------------------------------------------------------------------------
     def _configure_contact(self, friction: str, pc: dict) -> None:
@@ -419,7 +423,8 @@ class VehicleModel:
             self._apply_lugre(self.state)
 
     def _apply_lugre(self, s: State) -> None:
-        """Eq. 4 sets the friction bound of the next LCP solve.
+        """Eq. 4 sets the friction bound of the next LCP solve (compiled: `step_kernels.lugre_bound`,
+        twin of `_apply_lugre_reference`).
 
         A foot is loaded when the last solve pressed it onto the platform (λ_n,i > 0); Bullet
         also lists touching feet it gave no force and feet still inside the contact margin
@@ -439,43 +444,8 @@ class VehicleModel:
         mass is beyond what a 1 ms explicit coupling can carry, and an impact's one-step
         normal impulse would turn into a tangential kick on the next step.
         """
-        v_arr = self._foot_slip(s)
-        v_t = v_arr.tolist()
-        f_n = s.contacts.f_platform.tolist()               # λ_n,i of the last solve [N]
-        if all(f <= 0.0 for f in f_n):                     # free: every bristle relaxes to 0,
-            self.lugre.reset()                             # as LuGre.step would set it
-            speed = float(np.max(np.hypot(v_arr[:, 0], v_arr[:, 1])))
-            self.mu_lugre = min(self._mu_cap(speed), (self.lugre.p.sigma1 + self.lugre.p.sigma2) * speed)
-            return
-        f_t = self.lugre.step_list(v_t, f_n, self.dt)      # unloaded feet: ζ_i = 0, no force
-        load = ft = 0.0
-        speed = 0.0
-        loaded = False
-        for i in range(4):
-            if f_n[i] > 0.0:
-                loaded = True
-                load += f_n[i]
-                ft += math.hypot(*f_t[i])
-                speed = max(speed, math.hypot(*v_t[i]))
-        if loaded:
-            mu = min(ft / load, self._mu_cap(speed))
-        else:                                              # nothing loaded: the next touch meets
-            speed = float(np.max(np.hypot(v_arr[:, 0], v_arr[:, 1])))   # a fresh bristle, ζ = 0
-            mu = min(self._mu_cap(speed), (self.lugre.p.sigma1 + self.lugre.p.sigma2) * speed)
-        self.mu_lugre = mu
-
-    def _foot_slip(self, s: State) -> np.ndarray:
-        """Each foot's velocity v + ω × (f_i − p) in the platform's tangent basis (t1, t2),
-        (4, 2): per element the operations of `_apply_lugre_reference` (the matrix products
-        in numpy, as there; (4,3)@(3,2) gives per row the same dot products), the rest floats."""
-        ox, oy, oz = (s.R @ s.w).tolist()                  # ω in the world frame
-        px, py, pz = s.p.tolist()
-        vx, vy, vz = s.v.tolist()
-        rows = []
-        for lx, ly, lz in (self._legs_b @ s.R.T).tolist():
-            rx, ry, rz = (px + lx) - px, (py + ly) - py, (pz + lz) - pz   # foot − p, as there
-            rows.append((vx + (oy * rz - oz * ry), vy + (oz * rx - ox * rz), vz + (ox * ry - oy * rx)))
-        return np.array(rows) @ self._t12
+        self.mu_lugre = sk.lugre_bound(s.vec, s.contacts.f_platform, self.lugre.z, self._lugre_rec,
+                                       self.dt)
 
     def _sync_friction(self) -> None:
         """Hand the LuGre bound to Bullet before a solve that may use it: only when it changed
@@ -495,26 +465,33 @@ class VehicleModel:
             self._mu_set = mu
 
     def _apply_lugre_reference(self, s: State) -> float:
-        """`_apply_lugre` in its numpy form (the bound only; Bullet is not told): the twin the
-        tests hold it to."""
-        f_n = s.contacts.f_platform                        # λ_n,i of the last solve [N]
-        w_world = s.R @ s.w
-        feet = s.p + self._legs_b @ s.R.T
-        v_t = np.zeros((4, 2))
-        for i in range(4):
-            v_cp = s.v + cross3(w_world, feet[i] - s.p)
-            v_t[i, 0], v_t[i, 1] = v_cp @ self._t1, v_cp @ self._t2
-        f_t = self.lugre.step(v_t, f_n, self.dt)           # unloaded feet: ζ_i = 0, no force
+        """`_apply_lugre` in plain Python (the bound; Bullet is not told): each foot's velocity
+        v + ω × (f_i − p) in the platform's tangent basis (t1, t2), Eq. 4 on the bristles
+        (`LuGre.step_list`), and μ = Σ λ_t,i / Σ λ_n,i over the loaded feet, capped by the
+        Coulomb ceiling; with no foot loaded, the bound a fresh bristle (ζ = 0) meets."""
+        R, (wx, wy, wz) = s.R.tolist(), s.w.tolist()
+        ox, oy, oz = (r[0] * wx + r[1] * wy + r[2] * wz for r in R)     # ω in the world frame
+        vx, vy, vz = s.v.tolist()
+        (t10, t20), (t11, t21), (t12, t22) = self._t12.tolist()
+        v_t = []
+        for lx, ly, lz in self._legs_list:
+            rx, ry, rz = (r[0] * lx + r[1] * ly + r[2] * lz for r in R)   # f_i − p = R l_i
+            cx, cy, cz = vx + (oy * rz - oz * ry), vy + (oz * rx - ox * rz), vz + (ox * ry - oy * rx)
+            v_t.append((cx * t10 + cy * t11 + cz * t12, cx * t20 + cy * t21 + cz * t22))
+        f_n = s.contacts.f_platform.tolist()               # λ_n,i of the last solve [N]
+        f_t = self.lugre.step_list(v_t, f_n, self.dt)      # unloaded feet: ζ_i = 0, no force
+        p = self.lugre.p
+        norm = [math.sqrt(x * x + y * y) for x, y in v_t]
         loaded = [i for i in range(4) if f_n[i] > 0.0]
         if loaded:
-            load = sum(float(f_n[i]) for i in loaded)
-            mu = sum(math.hypot(f_t[i, 0], f_t[i, 1]) for i in loaded) / load
-            speed = max(math.hypot(v_t[i, 0], v_t[i, 1]) for i in loaded)
-            mu = min(mu, self._mu_cap(speed))
-        else:                                              # nothing loaded: the next touch meets
-            speed = float(np.max(np.hypot(v_t[:, 0], v_t[:, 1])))   # a fresh bristle, ζ = 0,
-            mu = min(self._mu_cap(speed), (self.lugre.p.sigma1 + self.lugre.p.sigma2) * speed)
-        return mu
+            load = ft = speed = 0.0
+            for i in loaded:
+                load += f_n[i]
+                ft += math.sqrt(f_t[i][0] * f_t[i][0] + f_t[i][1] * f_t[i][1])
+                speed = max(speed, norm[i])
+            return min(ft / load, self._mu_cap(speed))
+        speed = max(0.0, *norm)                            # the next touch meets ζ = 0
+        return min(self._mu_cap(speed), (p.sigma1 + p.sigma2) * speed)
 
     def _mu_cap(self, speed: float) -> float:
         """Coulomb ceiling of the LuGre coefficient: μ_s plus the viscous part."""

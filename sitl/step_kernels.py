@@ -12,6 +12,7 @@ the one the plant runs, and tests/unit/test_step_kernels.py holds them equal on 
 | `plane_heights` | `ground_effect.plane_heights` (analytic; the ray cast `rotor_heights` is theirs) |
 | `body_state` | `plant.body_state_reference` (pose and rates of the geometric origin) |
 | `rotor_step` | `plant.VehicleModel.step_reference` (ESC → A15 → aero → one wrench at the CoM) |
+| `lugre_bound` | `plant.VehicleModel._apply_lugre_reference` with `lugre.LuGre.step_list` (Eq. 4) |
 
 Parameters and state come as one-element structured arrays (`ESC`, `AERO`, `GEOMETRY`, filled
 by the Python objects that own them) and flat float arrays, so a step is two kernel calls.
@@ -595,3 +596,93 @@ def rotor_step(u, armed, s, esc, hist, ar, ring, normals, aero, dt, res):
         T2 += rx * f1 - ry * f0
     res[16], res[17], res[18] = F0, F1, F2
     res[19], res[20], res[21] = T0, T1, T2
+
+
+# -- LuGre friction bound (Eq. 4) -------------------------------------------------------------
+LUGRE = np.dtype([                              # one record: Eq. 4's parameters and the feet
+    ("sigma0", F8), ("sigma1", F8), ("sigma2", F8), ("v_s", F8), ("mu_s", F8), ("mu_k", F8),
+    ("damping_mass", F8),                       # nan: none (Eq. 4 as is)
+    ("legs", F8, (4, 3)), ("t12", F8, (3, 2))])  # feet in the body frame; platform tangents
+
+
+@helper
+def _norm2(x, y):
+    return math.sqrt(x * x + y * y)
+
+
+@helper
+def _bristle_step(z, i, lam, vx, vy, L, dt):   # -> the foot's friction (f_x, f_y) [N]
+    """`lugre.LuGre.step_list` for foot i: its bristle z[i] advanced exactly over dt."""
+    if lam <= 0.0:
+        z[i, 0] = 0.0
+        z[i, 1] = 0.0
+        return 0.0, 0.0
+    speed = math.sqrt(vx * vx + vy * vy)
+    zx, zy = z[i, 0], z[i, 1]
+    x = speed * (1.0 / L.v_s)
+    g = L.mu_k + (L.mu_s - L.mu_k) * math.exp(-x * x)
+    adt = L.sigma0 * speed / g * dt
+    if adt > 1e-12:
+        e = math.exp(-adt)
+        phi = -math.expm1(-adt) / adt
+        zsx, zsy = vx * dt / adt, vy * dt / adt
+        nzx, nzy = zsx + (zx - zsx) * e, zsy + (zy - zsy) * e
+        mzx, mzy = zsx + (zx - zsx) * phi, zsy + (zy - zsy) * phi
+    else:
+        nzx, nzy = zx + vx * dt, zy + vy * dt
+        mzx, mzy = zx + 0.5 * vx * dt, zy + 0.5 * vy * dt
+    z[i, 0] = nzx
+    z[i, 1] = nzy
+    dx = L.sigma1 * (nzx - zx) / dt + L.sigma2 * vx
+    dy = L.sigma1 * (nzy - zy) / dt + L.sigma2 * vy
+    if not math.isnan(L.damping_mass):
+        dmag = lam * math.sqrt(dx * dx + dy * dy)
+        cap = L.damping_mass * speed / dt
+        if dmag > cap:
+            k = cap / dmag
+            dx, dy = dx * k, dy * k
+    return -lam * (L.sigma0 * mzx + dx), -lam * (L.sigma0 * mzy + dy)
+
+
+@kernel
+def lugre_bound(s, f_n, z, lugre, dt):      # -> μ, the friction bound of the next solve
+    """`plant.VehicleModel._apply_lugre_reference` compiled: each foot's slip in the platform's
+    tangent basis, its bristle z[i] advanced (Eq. 4), and the load-weighted coefficient.
+
+    s: the state vector (STATE_FIELDS); f_n (4): λ_n,i of the last solve [N]; z (4, 2): the
+    bristles, updated in place.
+    """
+    L = lugre[0]
+    R = s[S_R:S_R + 9]
+    wx, wy, wz = s[S_W], s[S_W + 1], s[S_W + 2]
+    ox = R[0] * wx + R[1] * wy + R[2] * wz              # ω in the world frame
+    oy = R[3] * wx + R[4] * wy + R[5] * wz
+    oz = R[6] * wx + R[7] * wy + R[8] * wz
+    vx, vy, vz = s[S_V], s[S_V + 1], s[S_V + 2]
+    t = L.t12
+    load = 0.0
+    ft = 0.0
+    speed = 0.0
+    fresh = 0.0                                         # the fastest foot, loaded or not
+    loaded = False
+    for i in range(4):
+        lx, ly, lz = L.legs[i, 0], L.legs[i, 1], L.legs[i, 2]
+        rx = R[0] * lx + R[1] * ly + R[2] * lz          # foot − p = R l_i
+        ry = R[3] * lx + R[4] * ly + R[5] * lz
+        rz = R[6] * lx + R[7] * ly + R[8] * lz
+        cx = vx + (oy * rz - oz * ry)                   # v + ω × (foot − p)
+        cy = vy + (oz * rx - ox * rz)
+        cz = vz + (ox * ry - oy * rx)
+        v1 = cx * t[0, 0] + cy * t[1, 0] + cz * t[2, 0]
+        v2 = cx * t[0, 1] + cy * t[1, 1] + cz * t[2, 1]
+        fx, fy = _bristle_step(z, i, f_n[i], v1, v2, L, dt)
+        sp = _norm2(v1, v2)
+        fresh = max(fresh, sp)
+        if f_n[i] > 0.0:
+            loaded = True
+            load += f_n[i]
+            ft += _norm2(fx, fy)
+            speed = max(speed, sp)
+    if loaded:
+        return min(ft / load, L.mu_s + L.sigma2 * speed)
+    return min(L.mu_s + L.sigma2 * fresh, (L.sigma1 + L.sigma2) * fresh)

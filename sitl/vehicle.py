@@ -160,11 +160,6 @@ class Vehicle:
         self.pub.put("vehicle/truth", t, {
             "p": s.p, "q": s.q, "v": s.v, "w": s.w, "omega": m.omega, "thrust": m.thrust, "f_n": c.f_n,
             "on_platform": c.on_platform, "on_ground": int(c.on_ground), "body_contact": int(c.body_contact)})
-        self.pub.put("vehicle/tf", t, {
-            "timestamp": {"sec": int(t), "nsec": int(round((t - int(t)) * 1e9))},
-            "parent_frame_id": "world", "child_frame_id": "vehicle",
-            "translation": {"x": s.p[0], "y": s.p[1], "z": s.p[2]},
-            "rotation": {"x": s.q[1], "y": s.q[2], "z": s.q[3], "w": s.q[0]}})
         z = m.zmp
         if z is not None:
             self.pub.put("vehicle/zmp", t, {"x": z.x, "y": z.y, "f_grf": z.f_grf, "in_contact": int(c.on_platform != 0)})

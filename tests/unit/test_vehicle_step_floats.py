@@ -7,11 +7,13 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from landing_contract.airframe import NOMINAL, command_from_speed
 from landing_contract.linalg import cross3, quat_to_matrix
 from landing_contract.scenario import defaults, merge
+from sitl import step_kernels as sk
 from sitl.plant import VehicleModel
 from sitl.sensors import NOISE_BLOCK, EstimatorNoise, EstimatorNoiseParams, Imu, ImuParams
 from sitl.world import Contacts, sort_contacts, sort_contacts_reference
@@ -61,22 +63,37 @@ def model(friction="high") -> VehicleModel:
 M = model()
 
 
+def state_with(R, w, v, f_platform=None):
+    """M's state with R, ω (body) and v put into its state vector too (the kernels read it)."""
+    s, sl = M.state, sk.STATE_SLICES
+    vec = s.vec.copy()
+    vec[sl["R"]], vec[sl["w"]], vec[sl["v"]] = np.asarray(R).ravel(), w, v
+    c = s.contacts if f_platform is None else replace(s.contacts, f_platform=np.array(f_platform, dtype=float))
+    return replace(s, vec=vec, R=vec[sl["R"]].reshape(3, 3), w=vec[sl["w"]], v=vec[sl["v"]], contacts=c)
+
+
 @FAST
 @given(q=quat, w=st.tuples(f, f, f), v=st.tuples(f, f, f),
        fn=st.lists(st.one_of(st.just(0.0), st.floats(-1.0, 30.0)), min_size=4, max_size=4),
-       z=st.lists(st.tuples(f, f), min_size=4, max_size=4), scale=st.sampled_from([1e-4, 0.1, 3.0]))
-def test_lugre_bound_is_its_reference(q, w, v, fn, z, scale):
-    s = M.state
-    c = replace(s.contacts, f_platform=np.array(fn))
-    st_ = replace(s, R=rotation(q), w=np.array(w) * 10 * scale, v=np.array(v) * scale, contacts=c)
-    M.lugre._z = [[zx * 1e-4, zy * 1e-4] for zx, zy in z]
+       z=st.lists(st.tuples(f, f), min_size=4, max_size=4), scale=st.sampled_from([1e-4, 0.1, 3.0]),
+       damping=st.sampled_from([None, 0.25]))
+def test_lugre_bound_kernel_is_its_reference(q, w, v, fn, z, scale, damping):
+    """`step_kernels.lugre_bound` (what the plant runs) against `_apply_lugre_reference`
+    with `LuGre.step_list`: the same operations in the same order, so bit-identical, the
+    bristles included."""
+    st_ = state_with(rotation(q), np.array(w) * 10 * scale, np.array(v) * scale, fn)
     ref = copy.deepcopy(M.lugre)
-    fast = M.lugre
-    M._apply_lugre(st_)
-    M.lugre = ref
-    mu = M._apply_lugre_reference(st_)
-    M.lugre = fast
-    assert M.mu_lugre == mu or (math.isnan(mu) and math.isnan(M.mu_lugre))
+    ref.p = replace(ref.p, damping_mass=damping)
+    ref.z = np.array(z) * 1e-4
+    fast = copy.deepcopy(ref)
+    rec = fast.record(M._legs_b, M._t12)
+    mu = sk.lugre_bound(st_.vec, st_.contacts.f_platform, fast.z, rec, M.dt)
+    kept, M.lugre = M.lugre, ref
+    try:
+        mu_ref = M._apply_lugre_reference(st_)
+    finally:
+        M.lugre = kept
+    assert mu == mu_ref or (math.isnan(mu) and math.isnan(mu_ref))
     assert fast.bristle.tobytes() == ref.bristle.tobytes()
 
 
@@ -151,11 +168,19 @@ def test_estimator_floats_are_the_numpy_twin_on_the_same_stream(n, seed, q, nois
 
 
 @FAST
-@given(q=quat, w=st.tuples(f, f, f), v=st.tuples(f, f, f), p=st.tuples(f, f, f))
-def test_foot_slip_is_the_reference_slip(q, w, v, p):
-    """The slip velocities `_apply_lugre` feeds Eq. 4, against the reference's loop."""
-    s = replace(M.state, R=rotation(q), w=np.array(w) * 20, v=np.array(v) * 3, p=np.array(p) * 9)
-    w_world, feet = s.R @ s.w, s.p + M._legs_b @ s.R.T
-    ref = np.array([[(s.v + cross3(w_world, feet[i] - s.p)) @ t for t in (M._t1, M._t2)]
-                    for i in range(4)])
-    assert M._foot_slip(s).tobytes() == ref.tobytes()
+@given(q=quat, w=st.tuples(f, f, f), v=st.tuples(f, f, f))
+def test_lugre_slip_is_the_contact_point_velocity_in_the_tangent_basis(q, w, v):
+    """With no foot loaded the bound is the one a fresh bristle meets at the fastest foot's
+    slip: that slip against numpy's v + (R ω) × (R l_i) projected on the platform's t1, t2."""
+    R = rotation(q)
+    st_ = state_with(R, np.array(w) * 20, np.array(v) * 3, np.zeros(4))
+    w_world = R @ st_.w
+    slip = [np.linalg.norm([(st_.v + cross3(w_world, R @ leg)) @ t for t in (M._t1, M._t2)])
+            for leg in LEGS]
+    p = M.lugre.p
+    speed = max(slip)
+    expect = min(p.mu_s + p.sigma2 * speed, (p.sigma1 + p.sigma2) * speed)
+    z = M.lugre.z.copy()
+    mu = sk.lugre_bound(st_.vec, st_.contacts.f_platform, z, M._lugre_rec, M.dt)
+    assert mu == pytest.approx(expect, rel=1e-12, abs=1e-15)
+    assert not z.any()                               # unloaded: every bristle relaxed
