@@ -13,12 +13,12 @@ against pymavlink).
 from __future__ import annotations
 
 import math
-import struct
 import time
 
 import numpy as np
 
 from landing_contract import hil, hil_codec
+from landing_contract.linalg import quat_to_rows, rotate_rows
 from landing_contract.liveness import PEER_TIMEOUT_S, STARTUP_GRACE_S, PeerClock
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.mavudp import MavUdp, local
@@ -43,17 +43,15 @@ class Sample(hil.SensorSample):
 
 
 def _sample(t_us: int, imu: tuple, odo: tuple, switches: int) -> Sample:
-    """`hil.SensorAssembler`'s sample (same operations: FRD/NED -> FLU/z-up, v to the world)."""
-    q = np.array((odo[4], odo[5], -odo[6], -odo[7]))
-    w, x, y, z = q
-    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    """`hil.SensorAssembler`'s sample (same operations: FRD/NED -> FLU/z-up, v to the world,
+    on floats until the arrays are made)."""
+    q = (odo[4], odo[5], -odo[6], -odo[7])
+    R = quat_to_rows(*q)
     s = Sample(t_us, np.array((imu[0], -imu[1], -imu[2])), np.array((imu[3], -imu[4], -imu[5])),
-               np.array((odo[1], -odo[2], -odo[3])), q,
-               R @ np.array((odo[8], -odo[9], -odo[10])),
+               np.array((odo[1], -odo[2], -odo[3])), np.array(q),
+               np.array(rotate_rows(R, (odo[8], -odo[9], -odo[10]))),
                np.array((odo[11], -odo[12], -odo[13])), switches)
-    s.R = R
+    s.R = np.array(R)
     return s
 
 
@@ -150,11 +148,13 @@ def sample_ok(s) -> bool:
     """A decoded sample can be flown: every field finite and within SAMPLE_MAX, q a unit
     quaternion to within 10 %."""
     for name, lim in SAMPLE_MAX.items():
-        for x in getattr(s, name):
-            if not (_FINITE(x) and -lim <= x <= lim):
+        v = getattr(s, name)
+        for x in (v.tolist() if type(v) is np.ndarray else v):
+            if not -lim <= x <= lim:                 # NaN fails too
                 return False
-    n = float(s.q @ s.q)
-    return _FINITE(n) and 0.81 <= n <= 1.21
+    q0, q1, q2, q3 = (s.q.tolist() if type(s.q) is np.ndarray else s.q)
+    n = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3
+    return 0.81 <= n <= 1.21
 
 
 def commands_ok(commands) -> bool:

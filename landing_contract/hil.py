@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .linalg import quat_to_matrix
+from .linalg import quat_to_rows, rotate_rows, unrotate_rows
 from .mavlink import incline_landing as d
 
 SENSOR_FIELDS = (d.HIL_SENSOR_UPDATED_XACC | d.HIL_SENSOR_UPDATED_YACC | d.HIL_SENSOR_UPDATED_ZACC
@@ -55,10 +55,15 @@ class SensorSample:
     switches: int            # bitmask, leg i -> bit i
 
 
+def body_velocity(q, v) -> tuple:
+    """The world velocity v in the body frame of attitude q: R(q)ᵀ v, on floats."""
+    w, x, y, z = (float(c) for c in q)
+    return unrotate_rows(quat_to_rows(w, x, y, z), [float(c) for c in v])
+
+
 def sensor_messages(s: SensorSample) -> list:
     a, g = flip(s.accel), flip(s.gyro)
-    R = quat_to_matrix(s.q)
-    v_body = R.T @ np.asarray(s.v)
+    v_body = body_velocity(s.q, s.v)
     return [
         d.MAVLink_hil_sensor_message(s.t_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0,
                                      0.0, 0.0, 0.0, 0.0, SENSOR_FIELDS, 0),
@@ -94,13 +99,14 @@ class SensorAssembler:
         if self._imu is None or self._odo is None or self._sw is None:
             return None
         i, o = self._imu, self._odo
-        q = np.array(flip_q(o.q))
-        R = quat_to_matrix(q)
+        q = flip_q(o.q)
+        R = quat_to_rows(*q)
+        q = np.array(q)
         sample = SensorSample(
             t_us=t, accel=np.array(flip((i.xacc, i.yacc, i.zacc))),
             gyro=np.array(flip((i.xgyro, i.ygyro, i.zgyro))),
             p=np.array(flip((o.x, o.y, o.z))), q=q,
-            v=R @ np.array(flip((o.vx, o.vy, o.vz))),
+            v=np.array(rotate_rows(R, flip((o.vx, o.vy, o.vz)))),
             w=np.array(flip((o.rollspeed, o.pitchspeed, o.yawspeed))), switches=self._sw.states)
         self._imu = self._odo = self._sw = None
         return sample

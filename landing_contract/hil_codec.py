@@ -29,7 +29,7 @@ import struct
 import numpy as np
 
 from . import hil
-from .linalg import quat_to_matrix
+from .linalg import quat_to_rows, unrotate_rows
 from .mavlink import incline_landing as d
 
 __all__ = ["crc16", "Layout", "LAYOUTS", "encode", "decode_frames", "Message", "receive",
@@ -244,9 +244,11 @@ _ODO_TAIL = ODOMETRY.payload.pack(0, *(0.0,) * 13, *_NAN21, *_NAN21, d.MAV_FRAME
 
 def sensor_wire(s: hil.SensorSample) -> tuple:
     """(accel, gyro, p, q, v_body, w) of `s` in NED/FRD, the values `hil.sensor_messages` puts
-    on the wire (the same operations: v in the body frame as R.T @ v)."""
-    return (hil.flip(s.accel), hil.flip(s.gyro), hil.flip(s.p), hil.flip_q(s.q),
-            hil.flip(quat_to_matrix(_floats(s.q)).T @ s.v), hil.flip(s.w))
+    on the wire (the same operations: v in the body frame as `hil.body_velocity`)."""
+    a, g, p, q, v, w = (_floats(x) for x in (s.accel, s.gyro, s.p, s.q, s.v, s.w))
+    vb = unrotate_rows(quat_to_rows(*q), v)
+    return ((a[0], -a[1], -a[2]), (g[0], -g[1], -g[2]), (p[0], -p[1], -p[2]),
+            (q[0], q[1], -q[2], -q[3]), (vb[0], -vb[1], -vb[2]), (w[0], -w[1], -w[2]))
 
 
 def _floats(a) -> list:
