@@ -22,11 +22,18 @@ from landing_contract.scenario import defaults, merge
 
 
 def last_stats(log: Path) -> dict:
+    """The autopilot's last link/stats sample (the whole flight's figures); only that channel
+    is read (the summary's index), not the log's every message."""
     stats = {}
     with open(log, "rb") as f:
-        for _s, ch, m in make_reader(f).iter_messages():
-            if ch.topic.endswith("/link/stats"):
-                stats = json.loads(m.data)
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = [c.topic for c in summary.channels.values() if c.topic.endswith("/link/stats")] \
+            if summary is not None else None
+        for _s, _ch, m in reader.iter_messages(topics=topics):
+            st = json.loads(m.data)
+            if st.get("side") == "autopilot":
+                stats = st
     return stats
 
 

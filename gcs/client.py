@@ -18,7 +18,7 @@ class LinkError(RuntimeError):
 
 
 class GroundStation:
-    def __init__(self, ports: Ports, on_frame: Callable[[bytes], None] | None = None,
+    def __init__(self, ports: Ports, on_frame: Callable[..., None] | None = None,
                  key: bytes | None = None, on_sent: Callable[[bytes], None] | None = None):
         self.link = MavUdp.bind(ports.gcs, GCS_SYSTEM, GCS_COMPONENT, what="ground-station end of the GCS link")
         if key is not None:                   # MAVLink 2 signing (the stack's --signing-key)
@@ -38,7 +38,7 @@ class GroundStation:
         got = []
         for m, addr, raw in self.link.recv():
             if self.on_frame is not None:
-                self.on_frame(raw)
+                self.on_frame(raw, message=m)      # decoded once, here
             kind = m.get_type()
             if kind == "HEARTBEAT" and m.get_srcComponent() == d.MAV_COMP_ID_AUTOPILOT1:
                 self.last_heartbeat = time.monotonic()

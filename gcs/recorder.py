@@ -15,10 +15,16 @@ finished, also on errors and Ctrl-C, so a log that was being written is never lo
 A recorder killed outright (SIGKILL, power) loses at most the last FLUSH_S: the open chunk is
 closed and written through to the file every FLUSH_S of wall time, and the flight's metadata
 is written when the flight starts as well as at its end (`gcs salvage` reads such a log).
+
+The bus's callback only queues a sample; one writer thread decodes and writes them in arrival
+order and closes the chunks. A callback that waited for the writer (a chunk being compressed)
+held up zenoh's receive path, filled the publishers' queues and, with congestion control
+BLOCK, stalled the vehicle's and autopilot's loops on their next put.
 """
 from __future__ import annotations
 
 import base64
+import collections
 import json
 import math
 import threading
@@ -138,20 +144,41 @@ class Recorder:
         self._gate: dict[str, int] | None = {} if gated else None     # see expect_episode
         self._before: dict[str, int] = {}
         self._gate_after = math.inf if gated else -1   # no start opens the gate before it is named
+        self._inbox: collections.deque = collections.deque()     # (key, payload) from the bus
+        self._wake = threading.Event()
         self.own_session = session is None
         self.session = session or bus.open_session(ports, "recorder")
         self._sub = bus.subscribe_all(self.session, ports.instance, self._on_sample)
         self._eos_q = self.session.declare_queryable(bus.eos_ack_key(ports.instance), self._on_eos_query)
-        self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
-        self._flusher.start()
+        self._writer = threading.Thread(target=self._write_loop, name="recorder-writer", daemon=True)
+        self._writer.start()
 
-    def _flush_loop(self) -> None:
+    def _write_loop(self) -> None:
+        """Write what the bus queued, as it comes; close the open chunk every FLUSH_S."""
+        next_flush = time.monotonic() + FLUSH_S
         while True:
-            time.sleep(FLUSH_S)
+            self._wake.wait(FLUSH_S)
+            self._wake.clear()
             with self._lock:
                 if self.closed:
                     return
-                self._flush_chunk()
+                self._drain()
+                now = time.monotonic()
+                if now >= next_flush:
+                    next_flush = now + FLUSH_S
+                    self._flush_chunk()
+
+    def _drain(self) -> None:
+        """Decode and write every queued bus sample, oldest first (caller holds the lock)."""
+        inbox = self._inbox
+        while inbox:
+            suffix, payload = inbox.popleft()
+            for raw in bus.split(payload):
+                try:
+                    sample = bus.decode(raw)
+                except ValueError:
+                    continue
+                self._write(suffix, raw, sample)
 
     def _flush_chunk(self) -> None:
         """Close the open chunk and write it through to the file (caller holds the lock)."""
@@ -206,14 +233,11 @@ class Recorder:
         self._pending += 1
 
     def _on_sample(self, suffix: str, payload: bytes) -> None:
+        """The bus's callback: queue the sample for the writer (never waits for it)."""
         if suffix.startswith("control/"):
             return
-        for raw in bus.split(payload):
-            try:
-                sample = bus.decode(raw)
-            except ValueError:
-                continue
-            self._write(suffix, raw, sample)
+        self._inbox.append((suffix, payload))
+        self._wake.set()
 
     def expect_episode(self, after: int = -1) -> None:
         """Record nothing until the next episode starts (a reset is coming): a running stack's
@@ -223,52 +247,51 @@ class Recorder:
         delivered after it are dropped by their sequence numbers. `after`: the episode running
         now; only a later one's start opens the gate."""
         with self._lock:
+            self._drain()                   # what arrived before is judged by the old gate
             self._gate = {} if self._gate is None else self._gate
             self._gate_after = after
 
     def _write(self, suffix: str, payload: bytes, sample: dict) -> None:
+        """One bus sample into the log (caller holds the lock)."""
         t, seq = float(sample.get("t", 0.0)), int(sample.get("seq", 0))
-        with self._lock:
-            if self.closed:
+        if self._gate is not None:
+            if (suffix == "vehicle/episode" and sample.get("event") == "start"
+                    and int(sample.get("episode", 0)) > self._gate_after):
+                self._before, self._gate = self._gate, None
+                self._before.pop(suffix, None)        # its stream restarts with this event
+            else:
+                self._gate[suffix] = max(self._gate.get(suffix, -1), seq)
                 return
-            if self._gate is not None:
-                if (suffix == "vehicle/episode" and sample.get("event") == "start"
-                        and int(sample.get("episode", 0)) > self._gate_after):
-                    self._before, self._gate = self._gate, None
-                    self._before.pop(suffix, None)        # its stream restarts with this event
-                else:
-                    self._gate[suffix] = max(self._gate.get(suffix, -1), seq)
-                    return
-            elif suffix in self._before:
-                # every key is numbered from 0 again at an episode (bus.Publisher.restart): a
-                # number past the last one before the start is the old episode's, arriving late
-                if seq > self._before[suffix]:
-                    return
-                del self._before[suffix]
-            last = self.last_seq.get(suffix, seq - 1)      # a stream may be joined mid-way
-            if seq <= last:                                # or restarted (a new episode)
-                last = seq - 1
-            if seq > last + 1:
-                self.gaps[suffix] = self.gaps.get(suffix, 0) + (seq - last - 1)
-            self.last_seq[suffix] = seq
-            self.count[suffix] = self.count.get(suffix, 0) + 1
-            self.t_latest = t
-            ns = int(round(t * 1e9))
-            self.w.add_message(self._channel(suffix), log_time=ns, publish_time=ns, data=payload,
-                               sequence=seq & 0xFFFFFFFF)
-            self._pending += 1
-            if suffix == "vehicle/truth":                # Foxglove's FrameTransform, protobuf
-                self._fox_write("vehicle/tf", t, fox.frame_transform(sample))
-            if suffix == "vehicle/truth" and self._world is not None and t >= self._next_scene:
-                self._next_scene = t + fox.SCENE_PERIOD_S
-                self._fox_write("scene", t, fox.contact_scene(sample, self._world, self._airframe))
-            elif suffix == "vehicle/episode":
-                self._on_episode(t, sample)
-            if suffix.endswith("/eos"):
-                self.eos[suffix.split("/")[0]] = sample["last_seq"]
-                self.eos_t[suffix.split("/")[0]] = t
-            if suffix == "vehicle/episode" and self.on_episode is not None:
-                self.on_episode(sample)
+        elif suffix in self._before:
+            # every key is numbered from 0 again at an episode (bus.Publisher.restart): a
+            # number past the last one before the start is the old episode's, arriving late
+            if seq > self._before[suffix]:
+                return
+            del self._before[suffix]
+        last = self.last_seq.get(suffix, seq - 1)      # a stream may be joined mid-way
+        if seq <= last:                                # or restarted (a new episode)
+            last = seq - 1
+        if seq > last + 1:
+            self.gaps[suffix] = self.gaps.get(suffix, 0) + (seq - last - 1)
+        self.last_seq[suffix] = seq
+        self.count[suffix] = self.count.get(suffix, 0) + 1
+        self.t_latest = t
+        ns = int(round(t * 1e9))
+        self.w.add_message(self._channel(suffix), log_time=ns, publish_time=ns, data=payload,
+                           sequence=seq & 0xFFFFFFFF)
+        self._pending += 1
+        if suffix == "vehicle/truth":                # Foxglove's FrameTransform, protobuf
+            self._fox_write("vehicle/tf", t, fox.frame_transform(sample))
+        if suffix == "vehicle/truth" and self._world is not None and t >= self._next_scene:
+            self._next_scene = t + fox.SCENE_PERIOD_S
+            self._fox_write("scene", t, fox.contact_scene(sample, self._world, self._airframe))
+        elif suffix == "vehicle/episode":
+            self._on_episode(t, sample)
+        if suffix.endswith("/eos"):
+            self.eos[suffix.split("/")[0]] = sample["last_seq"]
+            self.eos_t[suffix.split("/")[0]] = t
+        if suffix == "vehicle/episode" and self.on_episode is not None:
+            self.on_episode(sample)
 
     def _on_episode(self, t: float, sample: dict) -> None:
         """Scene of a new episode (world and vehicle), and every event as a Log entry."""
@@ -286,13 +309,16 @@ class Recorder:
             self._fox_write("scene", t, fox.vehicle_scene(self._airframe, t))
         self._fox_write("log", t, fox.episode_log(sample))
 
-    def mavlink_frame(self, raw: bytes, direction: str = "from_autopilot") -> None:
-        """A frame that passed on the GCS link (received, or sent with `mavlink_sent`)."""
-        try:
-            msgs = self._mav_parser[direction].parse_buffer(raw) or []
-        except Exception:                         # a hostile frame is logged raw, undecoded
-            msgs = []
-        m = next((x for x in msgs if x.get_type() != "BAD_DATA"), None)
+    def mavlink_frame(self, raw: bytes, direction: str = "from_autopilot", message=None) -> None:
+        """A frame that passed on the GCS link (received, or sent with `mavlink_sent`);
+        `message`: the frame as the ground station decoded it (else it is decoded here)."""
+        m = message
+        if m is None:
+            try:
+                msgs = self._mav_parser[direction].parse_buffer(raw) or []
+            except Exception:                     # a hostile frame is logged raw, undecoded
+                msgs = []
+            m = next((x for x in msgs if x.get_type() != "BAD_DATA"), None)
         with self._lock:
             if self.closed:
                 return
@@ -309,8 +335,12 @@ class Recorder:
                    "sysid": m.get_srcSystem() if m is not None else 0,
                    "compid": m.get_srcComponent() if m is not None else 0,
                    "fields": _finite(fields), "frame": base64.b64encode(raw).decode()}
-            self.w.add_message(self._mav_channel, log_time=ns, publish_time=ns,
-                               data=json.dumps(rec).encode(), sequence=self._mav_seq & 0xFFFFFFFF)
+            try:
+                data = bus.encode(rec)
+            except TypeError:                     # text orjson refuses (a lone surrogate)
+                data = json.dumps(rec).encode()
+            self.w.add_message(self._mav_channel, log_time=ns, publish_time=ns, data=data,
+                               sequence=self._mav_seq & 0xFFFFFFFF)
             self._pending += 1
             if m is None or direction != "from_autopilot":
                 return
@@ -358,6 +388,7 @@ class Recorder:
             except Exception:
                 pass
         with self._lock:
+            self._drain()                    # the samples queued before the subscriber went
             self.closed = True
             meta = {"version": version(), "recorded_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
             for k, v in (metadata or {}).items():
