@@ -17,6 +17,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import select
 import time
 from dataclasses import dataclass
 
@@ -27,6 +28,11 @@ PRIORITY = {"vehicle": 80, "autopilot": 79}
 CORE = {"vehicle": 0, "autopilot": 1}
 #: the last part of a wait is spun, not slept: a sleep wakes 50-100 µs late on a loaded kernel
 SPIN_S = 150e-6
+#: lockstep: a loop waiting for its peer's datagram may poll this long before it sleeps
+#: (`SITL_LOCKSTEP_SPIN_US`, default 0: sleep at once). Waking a sleeping process costs its
+#: sender a wake-up inside sendto and the sleeper its scheduling latency, both large on a
+#: virtual machine; polling pays for that with CPU time other work on the machine may need.
+LOCKSTEP_SPIN_S = float(os.environ.get("SITL_LOCKSTEP_SPIN_US", "0")) * 1e-6
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
 
@@ -128,3 +134,21 @@ class Deadlines:
 
     def restart(self) -> None:
         self.next = self._clock() + self.period
+
+
+def spin_then_select(socks: list, timeout: float, spin: float = 0.0) -> list:
+    """The sockets of `socks` that are readable within `timeout` [s]: polled (a zero-timeout
+    select, yielding the CPU to any other runnable thread in between) for the first `spin`,
+    then slept on for the rest."""
+    if spin > 0.0:
+        clock, end = time.perf_counter, time.perf_counter() + min(spin, timeout)
+        while True:
+            r, _, _ = select.select(socks, [], [], 0.0)
+            if r:
+                return r
+            if clock() >= end:
+                break
+            os.sched_yield()
+        timeout -= spin
+    r, _, _ = select.select(socks, [], [], max(timeout, 0.0))
+    return r
