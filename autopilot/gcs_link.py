@@ -17,7 +17,6 @@ lockstep stack still shows as alive.
 from __future__ import annotations
 
 import math
-import os
 import struct
 import time
 from typing import Callable
@@ -28,7 +27,7 @@ from landing_contract.controllers import check_param
 from landing_contract.geo import HOME_ALT, to_local
 from landing_contract.hil import COMP_AUTOPILOT, SYSTEM, flip
 from landing_contract.mavlink import incline_landing as d
-from landing_contract.mavudp import SIGNING_KEY_ENV, MavUdp, load_key, local
+from landing_contract.mavudp import MavUdp, key_from_env, local
 from landing_contract.ports import Ports
 
 from . import offboard, px4, safety
@@ -53,9 +52,9 @@ def _whole(x: float) -> bool:
 class GcsLink:
     def __init__(self, ports: Ports, modes: Modes, params: "ParamTable"):
         self.link = MavUdp.bind(ports.autopilot_gcs, SYSTEM, COMP_AUTOPILOT, what="GCS link")
-        key_file = os.environ.get(SIGNING_KEY_ENV)
-        if key_file:                          # MAVLink 2 signing: only signed frames accepted
-            self.link.sign(load_key(key_file))
+        key = key_from_env()
+        if key is not None:                   # MAVLink 2 signing: only signed frames accepted
+            self.link.sign(key)
         self._bad_sigs, self._bad_sigs_said = 0, 0.0
         self.peers = {local(ports.gcs), local(ports.offboard)}
         self.modes, self.params = modes, params

@@ -21,7 +21,7 @@ import numpy as np
 from landing_contract import hil, hil_codec
 from landing_contract.liveness import PEER_TIMEOUT_S, STARTUP_GRACE_S, PeerClock
 from landing_contract.mavlink import incline_landing as d
-from landing_contract.mavudp import MavUdp, local
+from landing_contract.mavudp import MavUdp, key_from_env, local
 from landing_contract.ports import Ports
 
 
@@ -34,6 +34,7 @@ RESET = "reset"
 _SENSOR, _ODOMETRY, _SWITCHES = (d.MAVLink_hil_sensor_message, d.MAVLink_odometry_message,
                                  d.MAVLink_landing_gear_switches_message)
 _RESET_BIT = d.HIL_SENSOR_UPDATED_RESET
+_VEHICLE_IDS = (hil.SYSTEM, hil.COMP_VEHICLE)
 
 
 class Sample(hil.SensorSample):
@@ -42,8 +43,19 @@ class Sample(hil.SensorSample):
     __slots__ = ("R",)
 
 
+_NAN3 = (math.nan,) * 3
+
+
 def _sample(t_us: int, imu: tuple, odo: tuple, switches: int) -> Sample:
-    """`hil.SensorAssembler`'s sample (same operations: FRD/NED -> FLU/z-up, v to the world)."""
+    """`hil.SensorAssembler`'s sample (same operations: FRD/NED -> FLU/z-up, v to the world).
+    Wire fields that are not all finite never reach numpy's arithmetic: the sample is then all
+    NaN, which `sample_ok` refuses (the sum of Python floats is finite iff each is: float32
+    fields cannot overflow it)."""
+    if not math.isfinite(sum(imu) + sum(odo[1:])):
+        s = Sample(t_us, *(np.array(_NAN3),) * 3, np.array(_NAN3 + (math.nan,)),
+                   *(np.array(_NAN3),) * 2, switches)
+        s.R = np.full((3, 3), math.nan)
+        return s
     q = np.array((odo[4], odo[5], -odo[6], -odo[7]))
     w, x, y, z = q
     R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -64,6 +76,7 @@ class SampleDecoder:
         self._t = -1
         self._imu = self._odo = self._sw = None
         self.tap: list | None = None    # a list: every sample's wire fields, and RESET, go there
+        self.signing = None             # the link's MAVLinkSigning when it signs
 
     def _add(self, kind: int, t: int, fields) -> Sample | None:
         """`hil.SensorAssembler.add` on decoded fields (HIL_SENSOR with the reset bit excluded)."""
@@ -84,10 +97,11 @@ class SampleDecoder:
         return s
 
     def frames(self, data: bytes) -> list | None:
-        """The (msgid, fields) of each frame if the datagram is only complete, unsigned, valid
-        MAVLink 2 frames of the link's types (`hil_codec.decode_step`: ODOMETRY's fields up to
-        the rates); None otherwise (then pymavlink decodes it)."""
-        frames = hil_codec.decode_step(data)
+        """The (msgid, fields) of each frame if the datagram is only complete, valid MAVLink 2
+        frames of the link's types, unsigned or, when the link signs, correctly signed by the
+        vehicle (`hil_codec.decode_step`: ODOMETRY's fields up to the rates); None otherwise
+        (then pymavlink decodes it)."""
+        frames = hil_codec.decode_step(data, self.signing, _VEHICLE_IDS)
         return None if frames is None else [(L.msgid, f) for L, f in frames]
 
     def add_frames(self, frames: list, samples: list) -> None:
@@ -175,6 +189,10 @@ class HilClient:
                                 what="HIL link, autopilot end", peer=self.vehicle,
                                 peer_ids=(hil.SYSTEM, hil.COMP_VEHICLE), max_frames=4)
         self.decoder = SampleDecoder()
+        key = key_from_env()
+        if key is not None:                 # MAVLink 2 signing, as the GCS link (sitl up)
+            self.link.sign(key, hil.SIGNING_LINK_ID)
+            self.decoder.signing = self.link.rx_signing
         self.encoder = ActuatorEncoder(self.link.mav)
         self.started = time.monotonic()
         self.peer = PeerClock()             # the vehicle's silence on the HIL link
@@ -223,7 +241,7 @@ class HilClient:
         return frame
 
     def resend(self, frame: bytes) -> None:
-        self.link.send_raw(frame, self.vehicle)
+        self.link.send_again(frame, self.vehicle)
         self.resent += 1
 
     def keepalive(self) -> None:

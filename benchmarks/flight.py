@@ -1,6 +1,7 @@
 """Lockstep flight benchmark: real-time factor and the autopilot's control-cycle time.
 
     python -m benchmarks.flight [--flights N] [--controller NAME|all] [--incline DEG] [--speed M_S]
+                                [--signing-key FILE] [--instance N]
 
 Flies N lockstep landings per controller with `gcs` (real processes, real sockets, full plant,
 recording on), and prints per flight: simulated seconds, wall seconds of the flight phase, the
@@ -37,6 +38,8 @@ def main(argv=None) -> int:
     ap.add_argument("--incline", type=float, default=10.0)
     ap.add_argument("--speed", type=float, default=1.0)
     ap.add_argument("--friction", default="high")
+    ap.add_argument("--signing-key", metavar="FILE", help="sign the stack's links (MAVLink 2 signing)")
+    ap.add_argument("--instance", type=int, help="stack instance (default: a free one)")
     a = ap.parse_args(argv)
     from autopilot.control import load_variants
     controllers = sorted(load_variants()) if a.controller == "all" else [a.controller]
@@ -50,7 +53,8 @@ def main(argv=None) -> int:
                 sc = merge(defaults(), {"world": {"incline_deg": a.incline, "friction": a.friction},
                                         "mission": {"impact_speed": a.speed},
                                         "controller": {"variant": ctl}, "seed": i})
-                r = Flight(sc, log_dir=tmp, log_name=f"bench-{ctl}-{i}.mcap", verbose=False).run()
+                r = Flight(sc, log_dir=tmp, log_name=f"bench-{ctl}-{i}.mcap", verbose=False,
+                           signing_key=a.signing_key, instance=a.instance).run()
                 st = last_stats(r.log)
                 rtfs.append(r.rtf)
                 fl = f"{st.get('cycle_us_p50_flight', 0):.1f} / {st.get('cycle_us_p99_flight', 0):.1f}"

@@ -13,7 +13,9 @@ N datagrams with varying values) of
 
 and the per-step calls with their frame conversions around the codec: `encode_sensor_step`
 against `b"".join(m.pack(mav) for m in hil.sensor_messages(s))`, `encode_actuators` against
-`hil.actuator_message(...).pack(mav)`. Figures only; nothing is asserted (the bytes are checked
+`hil.actuator_message(...).pack(mav)`; and the same with MAVLink 2 signing (`sitl up
+--signing-key`): signed encode, and signed decode (signatures and time stamps checked) against
+the link's signed pymavlink parser. Figures only; nothing is asserted (the bytes are checked
 in tests/unit/test_hil_codec.py).
 """
 from __future__ import annotations
@@ -65,6 +67,39 @@ def best_us(fn, items, rounds: int) -> float:
     return best
 
 
+def signed_rows(ss: list, cmds: list) -> list:
+    """The rows of a signed link: each decode meets a fresh stream (its time stamp table
+    cleared), so that every round checks every signature and time stamp again."""
+    from landing_contract.mavudp import _Signed, signing_now
+    key = bytes(range(32))
+    mav = d.MAVLink(None, srcSystem=hil.SYSTEM, srcComponent=hil.COMP_VEHICLE)
+    tx = mav.signing
+    tx.secret_key, tx.sign_outgoing, tx.link_id, tx.timestamp = key, True, 1, signing_now()
+    grams = [hc.encode_sensor_step(mav, s) for s in ss]
+    acts = [hc.encode_actuators(mav, 7, c, True, True) for c in cmds]
+    rx = d.MAVLinkSigning()
+    rx.secret_key, rx.timestamp = key, signing_now()
+    parser = _Signed(None)
+    parser.robust_parsing, parser.signing = True, rx
+
+    def fresh(decode):
+        def run(g):
+            rx.stream_timestamps.clear()
+            out = decode(g)
+            assert out
+        return run
+
+    return [
+        ("signed: veh -> ap", "step call", lambda s: hc.encode_sensor_step(mav, s),
+         lambda s: b"".join(m.pack(mav) for m in hil.sensor_messages(s)), ss),
+        ("", "decode", fresh(lambda g: hc.decode_step(g, rx)), fresh(parser.parse_buffer), grams),
+        ("signed: ap -> veh", "step call", lambda c: hc.encode_actuators(mav, 7, c, True, True),
+         lambda c: hil.actuator_message(7, c, True, True).pack(mav), cmds),
+        ("", "decode all", fresh(lambda g: hc.decode_frames(g, None, rx)), fresh(parser.parse_buffer),
+         acts),
+    ]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2000, help="datagrams per round")
@@ -111,6 +146,7 @@ def main(argv=None) -> int:
         ("", "step call", lambda c: hc.encode_actuators(mav, 7, c, True, True),
          lambda c: hil.actuator_message(7, c, True, True).pack(mav), cmds),
     ]
+    rows += signed_rows(ss, cmds)
     assert enc_sensor((step_wire[0], None)) == sensor_grams[0] and hc.encode(hc.ACTUATORS, act_wire[0], seq, sy, co) == act_grams[0]
     print(f"µs per datagram, best of {a.rounds} rounds of {a.n} "
           f"(sensor datagram {len(sensor_grams[0])} B, actuator frame {len(act_grams[0])} B)")

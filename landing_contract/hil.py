@@ -30,6 +30,7 @@ NAN21 = [math.nan] + [0.0] * 20
 SYSTEM = 1
 COMP_AUTOPILOT = d.MAV_COMP_ID_AUTOPILOT1
 COMP_VEHICLE = d.MAV_COMP_ID_IMU      # the simulated sensor suite
+SIGNING_LINK_ID = 1                   # MAVLink 2 signing's link id of the HIL link (GCS: 0)
 
 
 def flip(v) -> list[float]:

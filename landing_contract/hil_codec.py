@@ -31,6 +31,7 @@ import numpy as np
 from . import hil
 from .linalg import quat_to_matrix
 from .mavlink import incline_landing as d
+from .mavudp import ONE_MINUTE, signing_now
 
 __all__ = ["crc16", "Layout", "LAYOUTS", "encode", "decode_frames", "Message", "receive",
            "encode_sensor_step", "encode_actuators", "HIL_SENSOR", "ODOMETRY", "SWITCHES",
@@ -112,31 +113,69 @@ def encode(layout: Layout, values, seq: int, system: int, component: int, signin
 ODOMETRY_STATE = struct.Struct("<Q13f")
 
 
-def decode_frames(data: bytes, prefix: dict | None = None) -> list | None:
-    """[(layout, payload fields in wire order), ...] if `data` is only complete, unsigned,
-    CRC-valid MAVLink 2 frames of `LAYOUTS`; None otherwise (then pymavlink decides).
-    `prefix`: msgid -> a struct of the leading fields to read instead of the whole payload."""
+def decode_frames(data: bytes, prefix: dict | None = None, signing=None,
+                  ids: tuple[int, int] | None = None) -> list | None:
+    """[(layout, payload fields in wire order), ...] if `data` is only complete, CRC-valid
+    MAVLink 2 frames of `LAYOUTS`, unsigned; None otherwise (then pymavlink decides).
+    `prefix`: msgid -> a struct of the leading fields to read instead of the whole payload.
+    `signing` (a pymavlink `MAVLinkSigning` with the link's key and streams): every frame must
+    instead be signed, its signature right and its time stamp fresh (`_fresh`), and from `ids`
+    (system, component) if given; the streams' time stamps are recorded only when the whole
+    datagram is taken, so a refused one goes to pymavlink's signed parser in the same state."""
     if type(data) is not bytes:
         data = bytes(data)
     out, crc, get, head = [], _mcrf4xx, LAYOUTS.get, _HEAD.unpack_from
+    flags, sig = (0, 0) if signing is None else (1, _SIG_LEN)
+    stamps: dict = {}
     i, n = 0, len(data)
     while i < n:
-        if n - i < 12:
+        if n - i < 12 + sig:
             return None
         magic, mlen, incompat, msgid, msgid_hi = head(data, i)
-        end = i + 12 + mlen
+        c = i + 10 + mlen                   # the CRC's offset
+        end = c + 2 + sig
         L = get(msgid | msgid_hi << 16)
-        if magic != 0xFD or incompat or L is None or end > n:
+        if magic != 0xFD or incompat != flags or L is None or end > n:
             return None
-        if crc(data[i + 1:end - 2] + L._extra) != data[end - 2] | data[end - 1] << 8:
+        if crc(data[i + 1:c] + L._extra) != data[c] | data[c + 1] << 8:
+            return None
+        if sig and not _fresh(data, i, end, signing, ids, stamps):
             return None
         S = L.payload if prefix is None else prefix.get(L.msgid, L.payload)
         if mlen >= S.size:                  # (pymavlink ignores bytes beyond the size)
             out.append((L, S.unpack_from(data, i + 10)))
         else:                               # MAVLink 2 dropped trailing zeros
-            out.append((L, S.unpack(data[i + 10:end - 2] + bytes(S.size - mlen))))
+            out.append((L, S.unpack(data[i + 10:c] + bytes(S.size - mlen))))
         i = end
+    if stamps:
+        signing.stream_timestamps.update(stamps)
+        signing.timestamp = max(signing.timestamp, *stamps.values())
     return out
+
+
+_SIG_LEN = 13                                  # link id, 48-bit time stamp, 6 signature bytes
+_sha256 = hashlib.sha256
+
+
+def _fresh(data: bytes, i: int, end: int, signing, ids, stamps: dict) -> bool:
+    """The signed frame data[i:end] passes MAVLink 2 signing as `mavudp._Signed` checks it:
+    SHA-256(key + frame up to the signature) starts with its 6 signature bytes, and its time
+    stamp is newer than its stream's (link id, system, component) last, or for a new stream at
+    most a minute behind the receiver's clock; then noted in `stamps` (not yet recorded)."""
+    if ids is not None and (data[i + 5], data[i + 6]) != ids:
+        return False
+    if _sha256(signing.secret_key + data[i:end - 6]).digest()[:6] != data[end - 6:end]:
+        return False
+    stamp = int.from_bytes(data[end - 12:end - 6], "little")
+    key = (data[end - 13], data[i + 5], data[i + 6])
+    last = stamps.get(key, signing.stream_timestamps.get(key))
+    if last is not None:
+        if stamp <= last:
+            return False                           # a replay, or out of order
+    elif stamp + ONE_MINUTE < max(signing.timestamp, *stamps.values(), signing_now()):
+        return False                               # a new stream from the past
+    stamps[key] = stamp
+    return True
 
 
 # The fixed lane of `decode_step`: the step's HIL_SENSOR (61-byte payload) and ODOMETRY (233)
@@ -148,9 +187,12 @@ _STEP_PREFIX = {ODOMETRY.msgid: ODOMETRY_STATE}
 _SW_ID, _ZEROS9 = SWITCHES._id3, bytes(9)
 
 
-def decode_step(data: bytes) -> list | None:
-    """`decode_frames(data, {ODOMETRY: ODOMETRY_STATE})`: what the autopilot reads of a step
-    datagram; the step's own layout (`encode_sensor_step`) through a fixed lane."""
+def decode_step(data: bytes, signing=None, ids: tuple[int, int] | None = None) -> list | None:
+    """`decode_frames(data, {ODOMETRY: ODOMETRY_STATE}, signing, ids)`: what the autopilot
+    reads of a step datagram; the unsigned step's own layout (`encode_sensor_step`) through a
+    fixed lane."""
+    if signing is not None:
+        return decode_frames(data, _STEP_PREFIX, signing, ids)
     if len(data) >= 330 and type(data) is bytes:
         v = _LANE.unpack_from(data)
         if (v[:5] == _LANE_KEY and v[20] == 0xFD and v[21] == 233 and v[22] == 0
@@ -196,31 +238,27 @@ class Message:
 
 def receive(link) -> list:
     """`MavUdp.recv` for a link whose peers send `LAYOUTS` frames: [(message, sender, raw
-    datagram)] of everything waiting now, decoded here where `decode_frames` takes the datagram
-    and by the link's pymavlink parser otherwise (its messages and its error counts)."""
+    frame)] of everything waiting now that passes the link's edge (size, peer, ids and, when
+    it signs, signatures), decoded here where `decode_frames` takes the datagram and by the
+    link's pymavlink parser otherwise (its messages and its error counts)."""
     out = []
-    sock, rx = link.sock, link._rx
-    while True:
-        try:
-            data, addr = sock.recvfrom(65535)
-        except (BlockingIOError, ConnectionRefusedError):
-            return out
-        link.frames_in += 1
-        parser = rx.get(addr)
-        frames = decode_frames(data) if parser is None or parser.buf_len() == 0 else None
-        if frames is not None:
-            i = 0
-            for L, values in frames:
-                end = i + 12 + data[i + 1]
-                out.append((Message(L, values), addr, data[i:end]))
-                i = end
+    signing, ids = link.rx_signing, link.peer_ids
+    sig = 0 if signing is None else _SIG_LEN
+    for data, addr in link.datagrams():
+        frames = (decode_frames(data, None, signing, ids) if link.parser(addr).buf_len() == 0
+                  else None)
+        if frames is None:
+            out += link.recv_datagram(data, addr)
             continue
-        if parser is None:
-            parser = rx[addr] = d.MAVLink(None)
-            parser.robust_parsing = True
-        for m in parser.parse_buffer(data) or []:
-            if m.get_type() != "BAD_DATA":
-                out.append((m, addr, bytes(m.get_msgbuf())))
+        i = 0
+        for L, values in frames:
+            end = i + 12 + data[i + 1] + sig
+            if ids is not None and (data[i + 5], data[i + 6]) != ids:
+                link.dropped["ids"] += 1
+            else:
+                out.append((Message(L, values), addr, data[i:end]))
+            i = end
+    return out
 
 
 # -- the per-step messages of the HIL link (landing_contract.hil) --------------------------------

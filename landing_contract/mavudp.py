@@ -12,6 +12,7 @@ is counted in `dropped`.
 from __future__ import annotations
 
 import hashlib
+import os
 import select
 import socket
 import time
@@ -28,8 +29,9 @@ MAX_FRAMES = 8             # the most frames of one datagram any peer of this st
 PARSERS_MAX = 64           # senders remembered (one parser each); the oldest is forgotten
 EPOCH_2015 = 1420070400    # MAVLink signing time stamps: 10 µs units since 2015-01-01 UTC
 ONE_MINUTE = 6_000_000     # ... a new stream may be this far behind the receiver's clock
-#: the autopilot's GCS link signs with the key in this file (set by `sitl up --signing-key`)
+#: the stack's GCS and HIL links sign with the key in this file (set by `sitl up --signing-key`)
 SIGNING_KEY_ENV = "SITL_SIGNING_KEY"
+_SIGNED = 0x01             # incompat flag of a signed MAVLink 2 frame
 
 
 def signing_now() -> int:
@@ -58,6 +60,32 @@ def load_key(path: str | Path) -> bytes:
     except ValueError:
         pass
     return hashlib.sha256(text.encode()).digest()
+
+
+def key_from_env() -> bytes | None:
+    """The stack's signing key (the file named by SIGNING_KEY_ENV), or None: links unsigned."""
+    path = os.environ.get(SIGNING_KEY_ENV)
+    return load_key(path) if path else None
+
+
+def resign(data: bytes, signing) -> bytes:
+    """The frames of `data` with the signed ones given fresh time stamps and signatures by
+    `signing` (the sender's `MAVLinkSigning`): a datagram sent again that the receiver would
+    otherwise refuse as a replay. Unsigned frames and a truncated tail are kept as they are."""
+    out, i, n = [], 0, len(data)
+    while i + 12 <= n and data[i] == 0xFD:
+        end = i + 12 + data[i + 1]
+        if not data[i + 2] & _SIGNED or end + 13 > n:
+            out.append(data[i:end])
+            i = end
+            continue
+        signing.timestamp = max(signing.timestamp, signing_now())
+        head = data[i:end] + bytes((signing.link_id,)) + signing.timestamp.to_bytes(6, "little")
+        out.append(head + hashlib.sha256(signing.secret_key + head).digest()[:6])
+        signing.timestamp += 1
+        i = end + 13
+    out.append(data[i:])
+    return b"".join(out)
 
 
 class _Signed(dialect.MAVLink):
@@ -97,7 +125,7 @@ class MavUdp:
         self.peer, self.peer_ids = peer, peer_ids
         self.max_datagram = max_frames * FRAME_MAX
         self.key: bytes | None = None
-        self._signing = None              # shared by every sender's parser: one set of streams
+        self.rx_signing = None            # shared by every sender's parser: one set of streams
         self.frames_out = 0
         self.frames_in = 0
         self.dropped = {"oversize": 0, "stranger": 0, "ids": 0, "bad": 0, "signature": 0}
@@ -120,9 +148,9 @@ class MavUdp:
         s = self.mav.signing
         s.secret_key, s.link_id, s.sign_outgoing = key, link_id, True
         s.timestamp = signing_now()
-        self._signing = dialect.MAVLinkSigning()
-        self._signing.secret_key = key
-        self._signing.timestamp = signing_now()
+        self.rx_signing = dialect.MAVLinkSigning()
+        self.rx_signing.secret_key = key
+        self.rx_signing.timestamp = signing_now()
         self._rx.clear()
 
     def pack(self, msgs: Iterable) -> bytes:
@@ -139,6 +167,10 @@ class MavUdp:
             pass          # peer not (yet) listening: UDP semantics, the liveness check decides
         self.frames_out += 1
         return data
+
+    def send_again(self, data: bytes, addr: Address) -> None:
+        """`send_raw` of a datagram sent before, re-signed when the link signs (`resign`)."""
+        self.send_raw(resign(data, self.mav.signing) if self.key else data, addr)
 
     def send_raw(self, data: bytes, addr: Address) -> None:
         try:
@@ -175,8 +207,8 @@ class MavUdp:
                 del self._rx[next(iter(self._rx))]
             parser = self._rx[addr] = (_Signed if self.key else dialect.MAVLink)(None)
             parser.robust_parsing = True
-            if self._signing is not None:
-                parser.signing = self._signing
+            if self.rx_signing is not None:
+                parser.signing = self.rx_signing
         return parser
 
     def parse(self, data: bytes, addr: Address) -> list:
@@ -195,8 +227,11 @@ class MavUdp:
 
     def recv(self) -> list[tuple[object, Address, bytes]]:
         """Every message waiting now: (message, sender, raw frame bytes)."""
-        return [(m, addr, bytes(m.get_msgbuf())) for data, addr in self.datagrams()
-                for m in self.parse(data, addr)]
+        return [x for data, addr in self.datagrams() for x in self.recv_datagram(data, addr)]
+
+    def recv_datagram(self, data: bytes, addr: Address) -> list[tuple[object, Address, bytes]]:
+        """`recv` of one datagram that passed `datagrams`."""
+        return [(m, addr, bytes(m.get_msgbuf())) for m in self.parse(data, addr)]
 
     def close(self) -> None:
         self.sock.close()

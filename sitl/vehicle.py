@@ -24,7 +24,7 @@ import numpy as np
 from landing_contract import bus, hil, hil_codec, realtime
 from landing_contract.liveness import PEER_TIMEOUT_S, STARTUP_GRACE_S, PeerClock
 from landing_contract.mavlink import incline_landing as d
-from landing_contract.mavudp import MavUdp, local
+from landing_contract.mavudp import MavUdp, key_from_env, local
 from landing_contract.outcome import Judge, Rules
 from landing_contract.ports import PortBusy, Ports
 from landing_contract.scenario import ScenarioError, defaults, merge
@@ -51,6 +51,9 @@ class Vehicle:
         self.link = MavUdp.bind(ports.hil, hil.SYSTEM, hil.COMP_VEHICLE, what="HIL link",
                                 peer=local(ports.autopilot_hil),
                                 peer_ids=(hil.SYSTEM, hil.COMP_AUTOPILOT), max_frames=4)
+        key = key_from_env()
+        if key is not None:              # MAVLink 2 signing, as the GCS link (sitl up)
+            self.link.sign(key, hil.SIGNING_LINK_ID)
         self.rejected = 0                # actuator commands not applied (not finite, range, stamp)
         self.session = bus.open_session(ports, "vehicle")
         self.pub = bus.Publisher(self.session, ports.instance, "vehicle")
@@ -207,6 +210,8 @@ class Vehicle:
                   **self.sensors.counts(), **{k: n for k, n in edge.items() if n}}
         if not self.lockstep:                    # wall-clock pacing: steps begun a period late
             counts["late_steps"] = self.late_steps
+        if self.link.key is not None:            # the HIL link signed (MAVLink 2 signing)
+            counts["hil_signed"] = 1
         return counts
 
     def _await_answers(self, now_us: int) -> None:
@@ -230,7 +235,7 @@ class Vehicle:
             self._check_peer()
             if time.monotonic() - sent > RESEND_S:      # a datagram was lost: send again
                 for frame, _d in out.values():
-                    self.link.send_raw(frame, self.autopilot)
+                    self.link.send_again(frame, self.autopilot)
                 sent = time.monotonic()
             self.link.wait(0.05)
 

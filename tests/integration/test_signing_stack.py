@@ -48,3 +48,53 @@ def test_only_the_keys_holder_commands_a_signed_stack(tmp_path):
         plain.close()
         stack.stop()
         release_instance(n)
+
+
+def signed_frames(log) -> tuple[int, int]:
+    """(GCS-link frames in a log, how many of them signed), both directions."""
+    import base64
+    import json
+
+    from mcap.reader import make_reader
+
+    from gcs.recorder import MAVLINK_TOPIC
+    n = signed = 0
+    with open(log, "rb") as f:
+        for _s, ch, m in make_reader(f).iter_messages():
+            if ch.topic.endswith("/" + MAVLINK_TOPIC):
+                frame = base64.b64decode(json.loads(m.data)["frame"])
+                n += 1
+                signed += frame[0] == 0xFD and bool(frame[2] & d.MAVLINK_IFLAG_SIGNED)
+    return n, signed
+
+
+def hil_link_counts(log) -> dict:
+    """The vehicle's link counts of the flight's episode end (sitl/vehicle.py link_counts)."""
+    import json
+
+    from mcap.reader import make_reader
+    with open(log, "rb") as f:
+        for _s, ch, m in make_reader(f).iter_messages():
+            if ch.topic.endswith("/vehicle/episode"):
+                ev = json.loads(m.data)
+                if ev.get("event") == "end":
+                    return ev["link"]
+    return {}
+
+
+def test_a_signed_stack_flies_and_lands(tmp_path):
+    """`gcs land --signing-key`: its own stack signs the GCS and the HIL link; the flight lands,
+    every GCS frame is signed and the vehicle refused nothing of the autopilot's."""
+    from gcs.flight import Flight
+    from landing_contract.scenario import defaults, merge
+    keyfile = tmp_path / "key"
+    keyfile.write_text("another passphrase\n")
+    n = free_instance(64)
+    release_instance(n)
+    sc = merge(defaults(), {"world": {"incline_deg": 9.0}, "seed": 4})
+    r = Flight(sc, instance=n, log_dir=tmp_path, verbose=False, signing_key=str(keyfile)).run()
+    assert r.outcome.success, r.outcome.reason
+    frames, signed = signed_frames(r.log)
+    assert frames > 100 and signed == frames
+    counts = hil_link_counts(r.log)
+    assert counts.get("hil_signed") == 1 and "dropped_signature" not in counts, counts

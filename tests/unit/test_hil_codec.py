@@ -227,3 +227,93 @@ def test_switch_frame_truncation_at_byte_boundaries(t_us, switches):
     s = _sample(list(range(15)), t_us, switches, np.random.default_rng(0))
     mav = d.MAVLink(None, 1, 1)
     assert hc.encode_sensor_step(mav, s) == b"".join(m.pack(mav) for m in hil.sensor_messages(s))
+
+
+# -- signed datagrams: the fast path's verdicts are the signed parser's --------------------------
+KEY, OTHER_KEY = bytes(range(32)), bytes(range(1, 33))
+#: a frame of a signed datagram: how it is signed, its time-stamp step from the stream's last
+#: (in 10 µs units; 0 and below replay it), and a byte to damage (or None)
+signed_frame = st.tuples(st.sampled_from(["key", "key", "key", "other", "unsigned"]),
+                         st.sampled_from([1, 1, 5, 0, -3]), st.one_of(st.none(), st.integers(0, 400)))
+
+
+def _signed_datagram(data, frames, stamps: dict, link: int) -> bytes:
+    """One datagram of `frames` from two senders (ids drawn), with time stamps per stream."""
+    out = b""
+    for how, step, damage in frames:
+        L = data.draw(LAYOUTS)
+        sy = data.draw(st.sampled_from([1, 2]))
+        mav = d.MAVLink(None, srcSystem=sy, srcComponent=hil.COMP_VEHICLE)
+        if how != "unsigned":
+            s = mav.signing
+            s.secret_key, s.link_id, s.sign_outgoing = (KEY if how == "key" else OTHER_KEY), link, True
+            k = (link, sy, hil.COMP_VEHICLE)
+            stamps[k] = s.timestamp = stamps[k] + step
+        msg, _ = data.draw(messages(L))
+        f = bytearray(msg.pack(mav))
+        if damage is not None:
+            f[damage % len(f)] ^= 0x40
+        out += bytes(f)
+    return out
+
+
+def _received(msgs) -> list:
+    return [(m.get_msgId(), [getattr(m, f) for f in m.get_fieldnames()]) for m in msgs
+            if m.get_type() != "BAD_DATA"]
+
+
+def _signed_parser(signing):
+    from landing_contract.mavudp import _Signed
+    p = _Signed(None)
+    p.robust_parsing = True
+    p.signing = signing
+    return p
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.data(), st.lists(st.lists(signed_frame, min_size=1, max_size=3), min_size=1, max_size=5),
+       st.sampled_from([0, -30 * 100_000, -2 * 6_000_000, 10 * 100_000]), st.integers(0, 255))
+def test_signed_decode_takes_what_the_signed_parser_takes(data, grams, start, link):
+    """Random valid, forged (another key, unsigned), replayed and damaged signed frames: the
+    fast path plus its fallback accepts the same messages and records the same streams as
+    the signed parser alone (mavudp._Signed), and takes every intact fresh datagram itself."""
+    from landing_contract.mavudp import signing_now
+    now = signing_now()
+    ref, mine = d.MAVLinkSigning(), d.MAVLinkSigning()
+    for s in (ref, mine):
+        s.secret_key, s.timestamp = KEY, now
+    ref_parser, my_parser = _signed_parser(ref), _signed_parser(mine)
+    stamps = {(link, sy, hil.COMP_VEHICLE): now + start for sy in (1, 2)}
+    for frames in grams:
+        gram = _signed_datagram(data, frames, stamps, link)
+        expect = _received(ref_parser.parse_buffer(gram) or [])
+        was_empty = my_parser.buf_len() == 0
+        fast = hc.decode_frames(gram, None, mine) if was_empty else None
+        if fast is None:
+            got = _received(my_parser.parse_buffer(gram) or [])
+        else:
+            got = [(L.msgid, [getattr(hc.Message(L, v), f) for f in L.cls.fieldnames]) for L, v in fast]
+        assert len(got) == len(expect), (got, expect, fast)
+        assert all(a[0] == b[0] and _same(a[1], b[1]) for a, b in zip(got, expect))
+        assert mine.stream_timestamps == ref.stream_timestamps and mine.timestamp == ref.timestamp
+        intact = all(how == "key" and damage is None for how, _step, damage in frames)
+        if intact and len(expect) == len(frames) and was_empty:
+            assert fast is not None                  # an intact, fresh datagram: the fast path
+
+
+def test_a_resent_signed_datagram_is_signed_afresh():
+    """The same signed bytes twice are a replay; `resign`ed they are accepted again."""
+    from landing_contract.mavudp import resign, signing_now
+    tx = d.MAVLink(None, srcSystem=1, srcComponent=hil.COMP_VEHICLE)
+    tx.signing.secret_key, tx.signing.sign_outgoing, tx.signing.timestamp = KEY, True, signing_now()
+    gram = hc.encode_actuators(tx, 5, [0.1, 0.2, 0.3, 0.4], True, True) + hc.encode(
+        hc.SWITCHES, (5, 1), 0, 1, hil.COMP_VEHICLE, tx.signing)
+    rx, fresh = d.MAVLinkSigning(), d.MAVLinkSigning()
+    for s in (rx, fresh):
+        s.secret_key, s.timestamp = KEY, signing_now()
+    assert len(hc.decode_frames(gram, None, rx)) == 2
+    assert hc.decode_frames(gram, None, rx) is None and _signed_parser(rx).parse_buffer(gram)[0].get_type() == "BAD_DATA"
+    again = resign(gram, tx.signing)
+    assert len(again) == len(gram) and again[:30] == gram[:30]
+    assert [v for _L, v in hc.decode_frames(again, None, rx)] == [v for _L, v in hc.decode_frames(gram)
+                                                                   or hc.decode_frames(gram, None, fresh)]
