@@ -86,5 +86,7 @@ def test_a_real_stack_survives_hostile_traffic(stack):
     pos = gs.latest["LOCAL_POSITION_NED"]
     assert _finite_fields(pos) and all(math.isfinite(getattr(pos, k)) for k in ("x", "y", "z"))
     _alive(s)
+    for name in ("autopilot", "vehicle"):                # no NaN reached numpy's arithmetic
+        assert "RuntimeWarning" not in s.errfile(name).read_text(), s.errfile(name).read_text()
     raw.close()
     attacker.close()
