@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from landing_contract.mavudp import load_key
 from landing_contract.ports import free_instance, release_instance
 from landing_contract.scenario import ScenarioError, load, merge, merge_tables
 
@@ -106,9 +107,9 @@ ATTEMPTS = 2
 _worker_stack = None          # this worker process's lockstep stack, kept across its flights
 
 
-def _stack_of_worker(instances):
+def _stack_of_worker(instances, signing_key: str | None = None):
     """The worker's stack: started (paused) at its first flight on an instance it then keeps,
-    started again if it died; stopped when the worker exits."""
+    started again if it died; stopped when the worker exits. `signing_key`: its links sign."""
     global _worker_stack
     from multiprocessing import util
 
@@ -122,13 +123,14 @@ def _stack_of_worker(instances):
         inst = st.instance
     else:
         inst = instances.get()
-    st = _worker_stack = Stack(inst, "lockstep", paused=True, quiet=True)
+    st = _worker_stack = Stack(inst, "lockstep", paused=True, quiet=True, signing_key=signing_key)
     st.start()
     util.Finalize(st, st.stop, exitpriority=10)
     return st
 
 
-def _fly(point: dict, scenario: dict, log_dir: str, instances, keep_stack: bool = True) -> dict:
+def _fly(point: dict, scenario: dict, log_dir: str, instances, keep_stack: bool = True,
+         signing_key: str | None = None) -> dict:
     from gcs.flight import Flight, FlightError
 
     first_error = None
@@ -138,10 +140,11 @@ def _fly(point: dict, scenario: dict, log_dir: str, instances, keep_stack: bool 
             # a failed attempt stops the stack: the next one is flown on a fresh stack
             if keep_stack:
                 flight = Flight(scenario, log_dir=log_dir, log_name=name, verbose=False,
-                                stack=_stack_of_worker(instances))
+                                stack=_stack_of_worker(instances, signing_key), signing_key=signing_key)
             else:                           # a stack of its own, started and stopped
                 inst = instances.get()
-                flight = Flight(scenario, instance=inst, log_dir=log_dir, log_name=name, verbose=False)
+                flight = Flight(scenario, instance=inst, log_dir=log_dir, log_name=name, verbose=False,
+                                signing_key=signing_key)
             try:
                 r = flight.run()
             finally:
@@ -163,7 +166,11 @@ def _fly(point: dict, scenario: dict, log_dir: str, instances, keep_stack: bool 
 
 class Campaign:
     def __init__(self, path: str | Path, db: str | Path | None = None, workers: int | None = None,
-                 log_dir: str | Path = "logs", keep_stacks: bool = True):
+                 log_dir: str | Path = "logs", keep_stacks: bool = True, signing_key: str | None = None):
+        """`signing_key`: a key file; every worker's stack and ground station sign with it."""
+        if signing_key:
+            load_key(signing_key)              # one clear sentence now, before anything flies
+        self.signing_key = signing_key
         self.path = Path(path)
         self.scenario = load(self.path)
         self.flights = expand(self.scenario, str(self.path))
@@ -207,7 +214,8 @@ class Campaign:
             t0 = time.monotonic()
             with ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_die_with,
                                      initargs=(os.getpid(),)) as pool:
-                futs = {pool.submit(_fly, p, s, str(self.log_dir), instances, self.keep_stacks): (p, s)
+                futs = {pool.submit(_fly, p, s, str(self.log_dir), instances, self.keep_stacks,
+                                    self.signing_key): (p, s)
                         for p, s in todo}
                 for n, fut in enumerate(as_completed(futs), 1):
                     p, s = futs[fut]

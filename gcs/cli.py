@@ -130,9 +130,10 @@ def salvage(a) -> int:
 def campaign(a) -> int:
     from .campaign import Campaign, report
     try:
-        c = Campaign(a.scenario, db=a.db, workers=a.workers, log_dir=a.log_dir)
+        c = Campaign(a.scenario, db=a.db, workers=a.workers, log_dir=a.log_dir,
+                     signing_key=a.signing_key)
         con = c.run()
-    except ScenarioError as e:
+    except (ScenarioError, SigningKeyError) as e:
         print(f"gcs: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -207,6 +208,8 @@ def main(argv: list[str] | None = None) -> int:
     cp.add_argument("--workers", type=int, help="parallel lockstep stacks (default: the file's, or 2)")
     cp.add_argument("--db", help="results database (default logs/campaigns/<name>.sqlite)")
     cp.add_argument("--log-dir", default="logs")
+    cp.add_argument("--signing-key", metavar="FILE", help="sign every worker's stack and ground"
+                    " station with this key (MAVLink 2 signing, GCS and HIL links)")
     rp = sub.add_parser("report", help="print a campaign database's results table")
     rp.add_argument("db")
     rp.add_argument("--svg", metavar="FILE", help="also draw its cumulative-penalty heatmaps "

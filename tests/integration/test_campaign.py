@@ -84,3 +84,21 @@ def test_a_flight_whose_stack_fails_is_flown_again(tmp_path):
     assert retried and "silent" in retried, retried
     assert "flown twice" in lines[-1] and "flown twice" in report(con)
     assert len(list(logs.glob("*.mcap"))) == 2            # both attempts' logs kept
+
+
+def test_a_signed_campaign_signs_its_stacks_and_clients(tmp_path):
+    """`gcs campaign --signing-key`: each worker's stack signs its GCS and HIL links and the
+    flights' ground stations sign; the flights land as unsigned ones do."""
+    from tests.integration.test_signing_stack import hil_link_counts, signed_frames
+    key = tmp_path / "key"
+    key.write_bytes(bytes(range(32)))
+    f = tmp_path / "signed.toml"
+    f.write_text('name = "signed"\n[campaign]\n"world.incline_deg" = [9.0]\nseed = [5]\nworkers = 1\n')
+    con = Campaign(f, log_dir=tmp_path, signing_key=str(key)).run(progress=lambda *_: None)
+    (ok, reason, log), = con.execute("SELECT success, reason, log FROM flights").fetchall()
+    assert ok == 1 and reason == "settled"
+    frames, signed = signed_frames(log)
+    assert frames > 100 and signed == frames
+    assert hil_link_counts(log).get("hil_signed") == 1
+    with pytest.raises(Exception, match="cannot read the signing key"):
+        Campaign(f, log_dir=tmp_path, signing_key=str(tmp_path / "missing"))
