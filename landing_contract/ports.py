@@ -22,7 +22,8 @@ from pathlib import Path
 MAX_INSTANCES = 100
 HOST = "127.0.0.1"
 #: run directory: the stacks' pid and stderr files (tests move it into their checkout)
-RUN_DIR = Path(os.environ.get("SITL_RUN_DIR", Path(tempfile.gettempdir()) / "incline-sitl"))
+DEFAULT_RUN_DIR = Path(tempfile.gettempdir()) / "incline-sitl"
+RUN_DIR = Path(os.environ.get("SITL_RUN_DIR", DEFAULT_RUN_DIR))
 #: the instance claims are machine-wide, whatever RUN_DIR a checkout or test run uses
 CLAIM_DIR = Path(tempfile.gettempdir()) / "incline-sitl-claims"
 _CLAIMS: dict[int, int] = {}          # instance -> fd of its held lock file (this process)

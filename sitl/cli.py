@@ -81,10 +81,13 @@ def _watch(stack: Stack) -> int:
 
 
 def down(a) -> int:
-    if stop_instance(a.instance):
+    stopped, note = stop_instance(a.instance)
+    if note:
+        print(f"sitl: {note}", file=sys.stderr)
+    if stopped:
         print(f"sitl: stack {a.instance} stopped")
         return 0
-    print(f"sitl: no stack {a.instance} is running", file=sys.stderr)
+    print(f"sitl: no stack {a.instance} of this checkout is running", file=sys.stderr)
     return 1
 
 

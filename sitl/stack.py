@@ -25,10 +25,36 @@ from pathlib import Path
 from landing_contract.bus import TOKEN_ENV, new_token, token_file
 from landing_contract.host import stack_math_env
 from landing_contract.mavudp import SIGNING_KEY_ENV, load_key
-from landing_contract.ports import RUN_DIR, Ports
+from landing_contract.ports import DEFAULT_RUN_DIR, RUN_DIR, Ports
 
 PR_SET_PDEATHSIG = 1
 MODULES = ("sitl.vehicle", "autopilot")      # `python -m` of a stack's processes
+#: set by `Stack.start` in its processes' environment: the checkout and run directory they
+#: belong to, so that `sitl down` stops only its own (`home`)
+HOME_ENV = "SITL_STACK_HOME"
+CODE_ROOT = Path(__file__).resolve().parents[1]
+
+
+def home(run_dir: Path = RUN_DIR, root: Path | str = CODE_ROOT) -> str:
+    """Who a stack belongs to: its run directory (pid files) and the checkout it runs from."""
+    return f"{Path(run_dir).resolve()}:{Path(root).resolve()}"
+
+
+def home_of(pid: int) -> str | None:
+    """The home of a live process (its HOME_ENV, or for one started by hand its SITL_RUN_DIR
+    and working directory); None for another user's process or one gone."""
+    try:
+        if os.stat(f"/proc/{pid}").st_uid != os.getuid():
+            return None
+        env = dict(e.split(b"=", 1) for e in Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+                   if b"=" in e)
+        if HOME_ENV.encode() in env:
+            return env[HOME_ENV.encode()].decode(errors="replace")
+        run = env.get(b"SITL_RUN_DIR")
+        return home(Path(run.decode(errors="replace")) if run else DEFAULT_RUN_DIR,
+                    os.readlink(f"/proc/{pid}/cwd"))
+    except OSError:
+        return None
 
 
 class StackBusy(RuntimeError):
@@ -127,6 +153,7 @@ class Stack:
         RUN_DIR.mkdir(parents=True, exist_ok=True)
         env = {**os.environ, **stack_math_env()}
         env.pop(SIGNING_KEY_ENV, None)
+        env[HOME_ENV] = home()
         self.token = new_token(self.instance)          # the bus control's (landing_contract.bus)
         env[TOKEN_ENV] = self.token
         if self.signing_key:
@@ -190,19 +217,28 @@ class Stack:
         return codes
 
 
-def stop_instance(instance: int, timeout: float = 3.0) -> bool:
+def stop_instance(instance: int, timeout: float = 3.0) -> tuple[bool, str]:
     """Stop a stack started by another `sitl up` (from its pid file), or the orphans of one
-    whose owner was killed."""
+    whose owner was killed, if they belong to this checkout and run directory (`home`);
+    returns (stopped anything, a sentence on live stack processes left alone, or '')."""
     f = RUN_DIR / f"stack-{instance}.json"
+    note = ""
     if f.exists():
         try:
             pids = json.loads(f.read_text())
         except ValueError:
             pids = {}
     else:
-        pids = {mod: pid for pid, mod in stack_processes(instance).items() if _alive(pid)}
+        live = {pid: mod for pid, mod in stack_processes(instance).items() if _alive(pid)}
+        mine = home()
+        pids = {mod: pid for pid, mod in live.items() if home_of(pid) == mine}
+        others = sorted((pid, mod) for pid, mod in live.items() if pid not in pids.values())
+        if others:
+            note = (f"left alone {', '.join(f'{mod} pid {pid}' for pid, mod in others)} of instance"
+                    f" {instance}: started from another checkout or run directory, or by another"
+                    f" user (stop it from there)")
         if not pids:
-            return False
+            return False, note
     f.unlink(missing_ok=True)            # first: tells a watching `sitl up` this is a stop
     for pid in pids.values():
         try:
@@ -224,4 +260,4 @@ def stop_instance(instance: int, timeout: float = 3.0) -> bool:
                 pass
     f.unlink(missing_ok=True)
     token_file(instance).unlink(missing_ok=True)
-    return True
+    return True, note

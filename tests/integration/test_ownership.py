@@ -126,3 +126,35 @@ def test_a_live_orphan_and_a_stale_pid_file_are_found_before_a_start(tmp_path):
     finally:
         if orphan.poll() is None:
             orphan.kill()
+
+
+def test_sitl_down_without_a_pid_file_leaves_another_checkouts_stack_alone(tmp_path):
+    """Two real `sitl up` runs from different run directories (SITL_RUN_DIR) in turn: with no
+    pid file here, `sitl down` says what it found and leaves the other stack running; from the
+    other's run directory it stops it."""
+    n = free_instance(57)
+    release_instance(n)
+    other = {**os.environ, "SITL_RUN_DIR": str(tmp_path / "other-run")}
+    up = subprocess.Popen([sys.executable, "-m", "sitl.cli", "up", "--instance", str(n), "--clock",
+                           "lockstep", "--no-foxglove"], env=other, stdout=subprocess.PIPE,
+                          stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+    try:
+        assert "up (lockstep" in up.stdout.readline()
+        end = time.monotonic() + 10.0             # until both launchers have exec'd
+        while len(theirs := stack_processes(n)) < 2 and time.monotonic() < end:
+            time.sleep(0.05)
+        assert sorted(theirs.values()) == ["autopilot", "sitl.vehicle"]
+        r = subprocess.run([sys.executable, "-m", "sitl.cli", "down", "--instance", str(n)],
+                           capture_output=True, text=True, timeout=20)
+        assert r.returncode == 1 and "left alone" in r.stderr and "another checkout or run directory" in r.stderr
+        assert all(f"pid {pid}" in r.stderr for pid in theirs), r.stderr
+        time.sleep(0.5)
+        assert stack_processes(n) == theirs and up.poll() is None
+        r = subprocess.run([sys.executable, "-m", "sitl.cli", "down", "--instance", str(n)],
+                           env=other, capture_output=True, text=True, timeout=20)
+        assert r.returncode == 0 and "stopped" in r.stdout, r.stderr
+        up.wait(10)
+        assert not stack_processes(n)
+    finally:
+        if up.poll() is None:
+            os.killpg(up.pid, signal.SIGKILL)
