@@ -6,8 +6,11 @@ verdict and can re-score old logs under other rules.
 
 ZMP estimate error (Table 3): where the controller published its filtered ZMP estimate
 (internals `zmp_x`, `zmp_y`), it is compared with the vehicle's ground-truth ZMP (App. D.1)
-passed through an identical FHAN filter (r = 6100, h = 0.127), over the contact phase after
-the impact: RMSE and worst error of the planar distance.
+passed through an identical FHAN filter (r = 6100, h = 0.127), over the samples after the
+impact on which the truth says the platform carries load (`in_contact`: F_grf,z at or above
+`landing_contract.bus.ZMP_LOADED_FZ`; nearer 0 N the ZMP of Eq. A22 is no point of the
+support): RMSE and worst error of the planar distance. As the estimator's (Alg. 1), the
+truth's filter starts at rest on the first loaded sample of each contact.
 
 Hold (a flight whose mission hovers above the platform first, `[mission] hold_s` > 0): the RMS
 of the vehicle's true position against the controller's position reference over the last
@@ -61,17 +64,18 @@ class Score:
 
 def zmp_error(true_zmp: dict[float, tuple], estimate: dict[float, tuple], t_from: float,
               t_to: float) -> tuple[float | None, float | None]:
-    """RMSE and worst planar error of the estimate against the FHAN-filtered truth."""
+    """RMSE and worst planar error of the estimate against the FHAN-filtered truth, over the
+    samples (t -> (x, y, loaded)) on which the truth is loaded."""
     td = None
     errs = []
     for t in sorted(true_zmp):
-        x, y, contact = true_zmp[t]
-        if not contact or t < t_from or t > t_to:
-            td = None                      # the filters run in contact only, from rest
+        x, y, loaded = true_zmp[t]
+        if not loaded or t < t_from or t > t_to:
+            td = None                      # the filters run under load only
             continue
-        if td is None:
+        if td is None:                     # from rest at the first loaded sample
             td = TrackingDifferentiator(FHAN_R, FHAN_H, 1e-3, n=2)
-            td.reset([0.0, 0.0])
+            td.reset([x, y])
         fx = td.step([x, y])[0]
         est = estimate.get(t)
         if est is not None:

@@ -37,6 +37,12 @@ def _obj(title: str, props: dict, description: str = "") -> dict:
             "properties": {**_base, **props}, "required": ["t", "seq", *props.keys()]}
 
 
+#: F_grf,z [N] from which the platform carries load (`vehicle/zmp` in_contact), the denominator
+#: of Eq. A22 being far enough from 0 for the ZMP to mean a point of the support; the same
+#: value is the estimator's default ZMP_FZ_START (Alg. 1: a valid estimate), so the score
+#: compares the estimate over the samples where both sides define a ZMP.
+ZMP_LOADED_FZ = 2.0
+
 # key suffix (after sitl/<N>/) -> JSON schema of its samples
 SCHEMAS: dict[str, dict] = {
     "vehicle/truth": _obj("sitl.VehicleTruth", {
@@ -55,7 +61,8 @@ SCHEMAS: dict[str, dict] = {
         "x": {**_num, "description": "true ZMP x, body frame, leg plane (Eq. A22) [m]"},
         "y": {**_num, "description": "true ZMP y [m]"},
         "f_grf": {**_vec3, "description": "true ground reaction force, body [N]"},
-        "in_contact": {"type": "integer", "description": "1 while a foot touches the platform"},
+        "in_contact": {"type": "integer", "description":
+                       "1 while the platform carries load: a foot touches it and F_grf,z >= ZMP_LOADED_FZ"},
     }, "Ground-truth ZMP from the true state (App. D.1), every physics step."),
     "vehicle/episode": _obj("sitl.Episode", {
         "event": {"type": "string", "enum": ["start", "impact", "end"]},

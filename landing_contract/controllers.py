@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .bus import ZMP_LOADED_FZ
+
 BIG = 1.0e6          # the bound of an unbounded gain: finite, far beyond any value flown
 
 
@@ -92,7 +94,7 @@ CASCADE: dict[str, Param] = {
     "YAW_JR_COMP": Param(1.0, SWITCH), "ZMP_CLAMP": Param(1.0, POSITIVE),
     "ZMP_EPS": Param(0.02, POSITIVE), "ZMP_TD_H": Param(0.127, POSITIVE),
     "ZMP_TD_R": Param(6100.0, POSITIVE), "Z_B": Param(16.43, POSITIVE),
-    "ZMP_FZ_START": Param(2.0, POSITIVE), "ZMP_START_N": Param(2.0, POSITIVE),
+    "ZMP_FZ_START": Param(ZMP_LOADED_FZ, POSITIVE), "ZMP_START_N": Param(2.0, POSITIVE),
     "ALPHA_PD": Param(1.7875, POSITIVE),
     **STATE_FILTER,
 }

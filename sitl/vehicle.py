@@ -167,7 +167,8 @@ class Vehicle:
             "rotation": {"x": s.q[1], "y": s.q[2], "z": s.q[3], "w": s.q[0]}})
         z = m.zmp
         if z is not None:
-            self.pub.put("vehicle/zmp", t, {"x": z.x, "y": z.y, "f_grf": z.f_grf, "in_contact": int(c.on_platform != 0)})
+            self.pub.put("vehicle/zmp", t, {"x": z.x, "y": z.y, "f_grf": z.f_grf, "in_contact": int(
+                c.on_platform != 0 and z.f_grf[2] >= bus.ZMP_LOADED_FZ)})
 
     def judge_step(self) -> None:
         s = self.model.state

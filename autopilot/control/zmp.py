@@ -60,6 +60,7 @@ import struct
 import numpy as np
 
 from landing_contract.airframe import Airframe
+from landing_contract.bus import ZMP_LOADED_FZ
 
 from .filters import TrackingDifferentiator
 from .jit import VEC, helper, kernel, types
@@ -92,7 +93,7 @@ DEFAULTS: dict[str, float] = {
     "C_SOLID_N": 5.0,          # c_solid cycles of N_legs >= 3 that reset the latch (line 24)
     "FZ_MIN": 1e-5,            # F_z denominator floor [N] (App. D.1)
     "ZMP_CLAMP": 1.0,          # ours: |raw ZMP| clamp per axis [m] before the FHAN
-    "ZMP_FZ_START": 2.0,       # ours: F_z [N] of a valid estimate (5 σ of 0.4 m/s² on m̂)
+    "ZMP_FZ_START": ZMP_LOADED_FZ,  # ours: F_z [N] of a valid estimate (5 σ of 0.4 m/s² on m̂)
     "ZMP_START_N": 2.0,        # ours: consecutive valid estimates before the FHAN starts
 }
 #: the parameters only the phase latch uses (a variant without the latch leaves them out)

@@ -88,15 +88,43 @@ def test_zmp_error_against_fhan_filtered_truth():
     from gcs.score import FHAN_H, FHAN_R, zmp_error
 
     ts = [round(k * 1e-3, 6) for k in range(1000)]
-    truth = {t: (0.05, -0.02, 1) for t in ts}
+    # the truth steps from (0.05, -0.02) to (0.10, 0.04) m at 0.3 s; its filter starts at rest
+    # on the first loaded sample, as the estimator's does (Alg. 1)
+    truth = {t: ((0.05, -0.02) if t < 0.3 else (0.10, 0.04)) + (1,) for t in ts}
     td = TrackingDifferentiator(FHAN_R, FHAN_H, 1e-3, n=2)
-    td.reset([0.0, 0.0])
-    perfect = {t: tuple(td.step([0.05, -0.02])[0]) for t in ts}
+    td.reset([0.05, -0.02])
+    perfect = {t: tuple(td.step(list(truth[t][:2]))[0]) for t in ts}
+    assert perfect[0.3][0] == pytest.approx(0.05, abs=1e-3)        # the filter lags the step
     rmse, worst = zmp_error(truth, perfect, 0.0, 1.0)
     assert rmse == pytest.approx(0.0, abs=1e-12) and worst == pytest.approx(0.0, abs=1e-12)
     off = {t: (x + 0.03, y - 0.04) for t, (x, y) in perfect.items()}      # a 5 cm constant error
     rmse, worst = zmp_error(truth, off, 0.0, 1.0)
     assert rmse == pytest.approx(0.05) and worst == pytest.approx(0.05)
+
+
+def test_zmp_error_counts_only_the_loaded_samples_of_a_rebound():
+    """A touchdown, a 40 ms rebound on which the platform carries no load (Eq. A22's F_grf,z
+    near 0: the truth's ZMP runs to kilometres, as logged at 30°, 2 m/s, seed 5), and a second
+    touchdown at another ZMP. The estimate is 5 cm off wherever the truth is loaded and at
+    (0, 0) during the rebound: the error is the 5 cm, and the truth's filter restarts at the
+    second touchdown's ZMP."""
+    from gcs.score import zmp_error
+
+    ts = [round(k * 1e-3, 6) for k in range(600)]
+    truth, estimate = {}, {}
+    for t in ts:
+        if 0.2 <= t < 0.24:
+            truth[t] = (1.4e4, -1.5e4, 0)
+            estimate[t] = (0.0, 0.0)
+        else:
+            x, y = (-0.2, 0.0) if t < 0.2 else (0.1, -0.1)
+            truth[t] = (x, y, 1)
+            estimate[t] = (x, y + 0.05)
+    rmse, worst = zmp_error(truth, estimate, 0.0, 1.0)
+    assert rmse == pytest.approx(0.05) and worst == pytest.approx(0.05)
+    # the same flight counted on every sample Bullet lists a contact for: tens of metres
+    rmse, worst = zmp_error({t: (x, y, 1) for t, (x, y, _) in truth.items()}, estimate, 0.0, 1.0)
+    assert worst > 10.0
 
 
 def test_hold_figures_of_a_hover_with_a_known_offset():
