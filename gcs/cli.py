@@ -150,7 +150,11 @@ def show_report(a) -> int:
         print(f"gcs: no such campaign database {a.db}", file=sys.stderr)
         return 2
     con = sqlite3.connect(a.db)
-    print(report(con))
+    if a.paper:
+        from .paper import paper_report
+        print(paper_report(con, Path(a.db).stem))
+    else:
+        print(report(con))
     if a.svg:
         from .heatmap import heatmap_svg
         try:
@@ -211,6 +215,8 @@ def main(argv: list[str] | None = None) -> int:
     rp.add_argument("db")
     rp.add_argument("--svg", metavar="FILE", help="also draw its cumulative-penalty heatmaps "
                     "(incline x impact speed, a panel per controller) into FILE")
+    rp.add_argument("--paper", action="store_true", help="print, as Markdown, the figures per controller"
+                    " beside the paper's (Table 3, Fig. 4) and whether each of its orderings holds")
     tl = sub.add_parser("export-tlog", help="write a log's GCS-link MAVLink frames as a .tlog (MAVProxy, MAVExplorer)")
     tl.add_argument("log")
     tl.add_argument("-o", "--output", help="the .tlog to write (default: the log's name, .tlog)")

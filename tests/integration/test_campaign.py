@@ -84,3 +84,34 @@ def test_a_flight_whose_stack_fails_is_flown_again(tmp_path):
     assert retried and "silent" in retried, retried
     assert "flown twice" in lines[-1] and "flown twice" in report(con)
     assert len(list(logs.glob("*.mcap"))) == 2            # both attempts' logs kept
+
+
+def test_paper_report_of_a_two_point_grid(tmp_path):
+    """`gcs report --paper` on a real 2-point copy of the 5 x 5 grid with the four controllers:
+    a row per controller with the database's figures, the ZMP error scored from each log
+    (bounded, none for `baseline`, which publishes no estimate), and a verdict on every one of
+    Task 1's orderings."""
+    from gcs.paper import orderings, paper_report
+
+    f = tmp_path / "grid2.toml"
+    f.write_text('name = "grid2"\nseed = 7\n[world]\nfriction = "high"\n[mission]\napproach = "vertical"\n'
+                 '[campaign]\n"world.incline_deg" = [22.5]\n"mission.impact_speed" = [0.5, 2.5]\n'
+                 '"controller.variant" = ["baseline", "no_nn", "no_rules", "proposed"]\nworkers = 2\n')
+    con = Campaign(f, log_dir=tmp_path).run(progress=lambda *_: None)
+    text = paper_report(con, "grid2")
+    assert text.startswith("### grid2: Task 1 (high friction, vertical approach)"), text
+    rows = {ln.split(" | ")[0].lstrip("| "): ln.split(" | ") for ln in text.splitlines()
+            if ln.startswith("| ") and ln.split(" | ")[0].lstrip("| ") in ("baseline", "no_nn", "no_rules", "proposed")}
+    assert set(rows) == {"baseline", "no_nn", "no_rules", "proposed"}, text
+    for c, cells in rows.items():
+        J = [r[0] for r in con.execute("SELECT J FROM flights WHERE key LIKE ?", (f'%"{c}"%',))]
+        assert len(J) == 2 and cells[4] == f"{sum(J):,.0f}", (c, cells, J)
+        zmp_rmse, zmp_max = cells[11], cells[12]
+        if c == "baseline":
+            assert zmp_rmse == zmp_max == "-", cells
+        else:
+            assert 0.0 < float(zmp_rmse) < 0.5 and float(zmp_rmse) <= float(zmp_max) < 3.0, cells
+    verdicts = [ln for ln in text.splitlines() if ln.endswith("|") and (" holds |" in ln or " does not hold |" in ln)]
+    assert len(verdicts) == len(orderings(1)), text
+    assert con.execute("SELECT COUNT(*) FROM zmp_scores").fetchone()[0] == 8    # scored once, kept
+    assert paper_report(con, "grid2") == text
