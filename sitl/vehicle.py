@@ -165,7 +165,8 @@ class Vehicle:
             "on_platform": c.on_platform, "on_ground": int(c.on_ground), "body_contact": int(c.body_contact)})
         z = m.zmp
         if z is not None:
-            self.pub.put("vehicle/zmp", t, {"x": z.x, "y": z.y, "f_grf": z.f_grf, "in_contact": int(c.on_platform != 0)})
+            self.pub.put("vehicle/zmp", t, {"x": z.x, "y": z.y, "f_grf": z.f_grf, "in_contact": int(
+                c.on_platform != 0 and z.f_grf[2] >= bus.ZMP_LOADED_FZ)})
 
     def judge_step(self) -> None:
         s = self.model.state
