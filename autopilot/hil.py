@@ -13,7 +13,6 @@ against pymavlink).
 from __future__ import annotations
 
 import math
-import struct
 import time
 
 import numpy as np
@@ -37,13 +36,19 @@ _RESET_BIT = d.HIL_SENSOR_UPDATED_RESET
 
 
 class Sample(hil.SensorSample):
-    """A `SensorSample` that also carries R = quat_to_matrix(q), computed once at assembly."""
+    """A `SensorSample` that also carries R = quat_to_matrix(q), computed once at assembly
+    (`mag` a tuple of floats, not an array: nothing in the cycle computes with it)."""
 
     __slots__ = ("R",)
 
 
+_MAG = hil.MAG_FIELDS
+
+
 def _sample(t_us: int, imu: tuple, odo: tuple, switches: int) -> Sample:
-    """`hil.SensorAssembler`'s sample (same operations: FRD/NED -> FLU/z-up, v to the world)."""
+    """`hil.SensorAssembler`'s sample (same operations: FRD/NED -> FLU/z-up, v to the world);
+    imu: HIL_SENSOR's fields after the time (the magnetometer read where fields_updated has
+    its bits), or only the six IMU fields (a recorded replay)."""
     q = np.array((odo[4], odo[5], -odo[6], -odo[7]))
     w, x, y, z = q
     R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -52,7 +57,8 @@ def _sample(t_us: int, imu: tuple, odo: tuple, switches: int) -> Sample:
     s = Sample(t_us, np.array((imu[0], -imu[1], -imu[2])), np.array((imu[3], -imu[4], -imu[5])),
                np.array((odo[1], -odo[2], -odo[3])), q,
                R @ np.array((odo[8], -odo[9], -odo[10])),
-               np.array((odo[11], -odo[12], -odo[13])), switches)
+               np.array((odo[11], -odo[12], -odo[13])), switches,
+               (imu[6], -imu[7], -imu[8]) if len(imu) == 14 and imu[13] & _MAG == _MAG else None)
     s.R = R
     return s
 
@@ -79,7 +85,7 @@ class SampleDecoder:
             return None
         s = _sample(t, self._imu, self._odo, self._sw)
         if self.tap is not None:
-            self.tap.append((t, self._imu, self._odo[1:], self._sw))
+            self.tap.append((t, self._imu[:6], self._odo[1:], self._sw))
         self._imu = self._odo = self._sw = None
         return s
 
@@ -98,7 +104,7 @@ class SampleDecoder:
                     if self.tap is not None:
                         self.tap.append(RESET)
                     continue
-                s = self._add(msgid, f[0], f[1:7])
+                s = self._add(msgid, f[0], f[1:15])
             elif msgid == _ODOMETRY.id:
                 s = self._add(msgid, f[0], f)
             elif msgid == _SWITCHES.id:
@@ -117,7 +123,9 @@ class SampleDecoder:
             return
         kind = m.get_type()
         if kind == "HIL_SENSOR":
-            s = self._add(_SENSOR.id, m.time_usec, (m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro))
+            s = self._add(_SENSOR.id, m.time_usec, (m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro,
+                                                    m.xmag, m.ymag, m.zmag, m.abs_pressure, m.diff_pressure,
+                                                    m.pressure_alt, m.temperature, m.fields_updated))
         elif kind == "ODOMETRY":
             s = self._add(_ODOMETRY.id, m.time_usec, (m.time_usec, m.x, m.y, m.z, *m.q, m.vx, m.vy, m.vz,
                                                       m.rollspeed, m.pitchspeed, m.yawspeed))
@@ -155,6 +163,20 @@ def sample_ok(s) -> bool:
                 return False
     n = float(s.q @ s.q)
     return _FINITE(n) and 0.81 <= n <= 1.21
+
+
+# |m| band of a plausible magnetometer [gauss]: the Earth's surface field is 0.22-0.67 G
+MAG_NORM = (0.15, 0.8)
+
+
+def mag_health(m) -> tuple[bool, bool]:
+    """(present, healthy) of a sample's magnetometer: present when HIL_SENSOR carried it,
+    healthy when finite and of plausible norm. Not flown, so a bad one does not reject the
+    sample (`sample_ok`): it only makes the 3D_MAG health bit false."""
+    if m is None:
+        return False, False
+    n = m[0] * m[0] + m[1] * m[1] + m[2] * m[2]
+    return True, _FINITE(n) and MAG_NORM[0] ** 2 <= n <= MAG_NORM[1] ** 2
 
 
 def commands_ok(commands) -> bool:

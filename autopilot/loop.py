@@ -146,7 +146,7 @@ class Autopilot:
         self.cycle_hist["contact" if s.switches else "flight"][min(int(cyc), CYCLE_HIST_US - 1)] += 1
         self.cycles += 1
         self.gcs.state = {"t": t, "p": s.p, "v": s.v, "q": s.q, "w": s.w, "accel": s.accel,
-                          "gyro": s.gyro, "thrust": thrust, "u": u, "armed": armed}
+                          "gyro": s.gyro, "mag": s.mag, "thrust": thrust, "u": u, "armed": armed}
         self.gcs.stream(t)
         self.pub.put("autopilot/status", t, {
             "armed": armed, "mode": modes.s.mode, "controller": self.controller.name,

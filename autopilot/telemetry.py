@@ -2,8 +2,9 @@
 and MAVProxy show for a PX4 vehicle, and the battery model behind SYS_STATUS / BATTERY_STATUS.
 
 The "GPS" is the estimator stream's position (the vehicle sends no GNSS message): GPS_RAW_INT is
-a 3D fix at that position while the estimate is valid, no fix otherwise. The heading reference
-(SYS_STATUS 3D_MAG) is likewise the estimator's yaw: there is no compass model.
+a 3D fix at that position while the estimate is valid, no fix otherwise. SYS_STATUS 3D_MAG is the
+vehicle's magnetometer in HIL_SENSOR: present when it arrives, healthy when finite and of
+plausible norm (`hil.mag_health`).
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from landing_contract.hil import flip, flip_q
 from landing_contract.mavlink import incline_landing as d
 
 from . import safety
+from .hil import mag_health
 
 # message -> default interval [s] of simulation time
 STREAMS = {
@@ -33,7 +35,7 @@ NAMES = {v: k for k, v in MSG_IDS.items()}
 
 SENSORS = {   # SYS_STATUS bit -> what makes it healthy
     d.MAV_SYS_STATUS_SENSOR_3D_GYRO: "imu", d.MAV_SYS_STATUS_SENSOR_3D_ACCEL: "imu",
-    d.MAV_SYS_STATUS_SENSOR_3D_MAG: "estimate", d.MAV_SYS_STATUS_SENSOR_GPS: "estimate",
+    d.MAV_SYS_STATUS_SENSOR_3D_MAG: "mag", d.MAV_SYS_STATUS_SENSOR_GPS: "estimate",
     d.MAV_SYS_STATUS_AHRS: "estimate", d.MAV_SYS_STATUS_SENSOR_BATTERY: "battery",
     d.MAV_SYS_STATUS_PREARM_CHECK: "prearm", d.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS: "armed",
     d.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL: "armed",
@@ -112,17 +114,20 @@ class Telemetry:
         st, s = self.link.state, self.link.modes.s
         est = safety.estimate_valid(st)[0]
         imu = bool(st) and all(math.isfinite(float(c)) for c in (*st.get("accel", ()), *st.get("gyro", ())))
+        mag_present, mag = mag_health(st.get("mag"))
         return {"imu": imu, "estimate": est, "battery": self.battery.soc > 0.15,
-                "prearm": s.armed or safety.prearm(st)[0], "armed": s.armed}
+                "prearm": s.armed or safety.prearm(st)[0], "armed": s.armed, "mag": mag,
+                "mag_present": mag_present}
 
     def sys_status_bits(self) -> tuple[int, int, int]:
         h = self.health()
         present = 0
-        for bit in SENSORS:
-            present |= bit
+        for bit, what in SENSORS.items():
+            if what != "mag" or h["mag_present"]:
+                present |= bit
         enabled = healthy = 0
         for bit, what in SENSORS.items():
-            if what != "armed" or h["armed"]:
+            if (what != "armed" or h["armed"]) and present & bit:
                 enabled |= bit
             if h[what] and enabled & bit:
                 healthy |= bit

@@ -37,7 +37,7 @@ def samples(n: int) -> list:
         q /= np.linalg.norm(q)
         out.append(hil.SensorSample(1000 * k, rng.normal(size=3), rng.normal(size=3),
                                     rng.normal(size=3), q, rng.normal(size=3), rng.normal(size=3),
-                                    k % 16))
+                                    k % 16, tuple(rng.normal(size=3).tolist())))
     return out
 
 

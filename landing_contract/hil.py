@@ -5,7 +5,8 @@ and PX4 expect: local NED and body FRD. Both conversions are the 180° rotation 
 P = diag(1, -1, -1): vectors map as (x, -y, -z), quaternions (w, x, y, z) as (w, x, -y, -z).
 
 vehicle -> autopilot, every physics step (one datagram):
-  HIL_SENSOR        raw IMU: specific force and rates, FRD; fields_updated = accel | gyro
+  HIL_SENSOR        raw IMU: specific force and rates, FRD; the magnetometer [gauss], FRD;
+                    fields_updated = accel | gyro | mag (accel | gyro alone: no magnetometer)
   ODOMETRY          the estimator-output stream (§3.1.1: noisy attitude, position, rates,
                     velocity): pose in LOCAL_NED, velocity and rates in BODY_FRD
   LANDING_GEAR_SWITCHES   the four limit switches (project dialect)
@@ -24,8 +25,10 @@ import numpy as np
 from .linalg import quat_to_matrix
 from .mavlink import incline_landing as d
 
-SENSOR_FIELDS = (d.HIL_SENSOR_UPDATED_XACC | d.HIL_SENSOR_UPDATED_YACC | d.HIL_SENSOR_UPDATED_ZACC
-                 | d.HIL_SENSOR_UPDATED_XGYRO | d.HIL_SENSOR_UPDATED_YGYRO | d.HIL_SENSOR_UPDATED_ZGYRO)
+IMU_FIELDS = (d.HIL_SENSOR_UPDATED_XACC | d.HIL_SENSOR_UPDATED_YACC | d.HIL_SENSOR_UPDATED_ZACC
+              | d.HIL_SENSOR_UPDATED_XGYRO | d.HIL_SENSOR_UPDATED_YGYRO | d.HIL_SENSOR_UPDATED_ZGYRO)
+MAG_FIELDS = d.HIL_SENSOR_UPDATED_XMAG | d.HIL_SENSOR_UPDATED_YMAG | d.HIL_SENSOR_UPDATED_ZMAG
+SENSOR_FIELDS = IMU_FIELDS | MAG_FIELDS      # the vehicle's step: IMU and magnetometer
 NAN21 = [math.nan] + [0.0] * 20
 SYSTEM = 1
 COMP_AUTOPILOT = d.MAV_COMP_ID_AUTOPILOT1
@@ -53,15 +56,17 @@ class SensorSample:
     v: np.ndarray            # estimator velocity, world [m/s]
     w: np.ndarray            # estimator body rates [rad/s]
     switches: int            # bitmask, leg i -> bit i
+    mag: tuple | None = None # magnetometer, body [gauss] (3 floats); None: no magnetometer
 
 
 def sensor_messages(s: SensorSample) -> list:
     a, g = flip(s.accel), flip(s.gyro)
+    m, fields = (flip(s.mag), SENSOR_FIELDS) if s.mag is not None else ((0.0, 0.0, 0.0), IMU_FIELDS)
     R = quat_to_matrix(s.q)
     v_body = R.T @ np.asarray(s.v)
     return [
-        d.MAVLink_hil_sensor_message(s.t_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0,
-                                     0.0, 0.0, 0.0, 0.0, SENSOR_FIELDS, 0),
+        d.MAVLink_hil_sensor_message(s.t_us, a[0], a[1], a[2], g[0], g[1], g[2], m[0], m[1], m[2],
+                                     0.0, 0.0, 0.0, 0.0, fields, 0),
         d.MAVLink_odometry_message(s.t_us, d.MAV_FRAME_LOCAL_NED, d.MAV_FRAME_BODY_FRD,
                                    *flip(s.p), flip_q(s.q), *flip(v_body), *flip(s.w),
                                    NAN21, NAN21, 0, d.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100),
@@ -101,7 +106,8 @@ class SensorAssembler:
             gyro=np.array(flip((i.xgyro, i.ygyro, i.zgyro))),
             p=np.array(flip((o.x, o.y, o.z))), q=q,
             v=R @ np.array(flip((o.vx, o.vy, o.vz))),
-            w=np.array(flip((o.rollspeed, o.pitchspeed, o.yawspeed))), switches=self._sw.states)
+            w=np.array(flip((o.rollspeed, o.pitchspeed, o.yawspeed))), switches=self._sw.states,
+            mag=tuple(flip((i.xmag, i.ymag, i.zmag))) if i.fields_updated & MAG_FIELDS == MAG_FIELDS else None)
         self._imu = self._odo = self._sw = None
         return sample
 

@@ -139,11 +139,11 @@ def decode_frames(data: bytes, prefix: dict | None = None) -> list | None:
     return out
 
 
-# The fixed lane of `decode_step`: the step's HIL_SENSOR (61-byte payload) and ODOMETRY (233)
+# The fixed lane of `decode_step`: the step's HIL_SENSOR (62-byte payload) and ODOMETRY (233)
 # frames of `encode_sensor_step`, headers and fields in one unpack: HIL_SENSOR's fields up to
-# the low byte of fields_updated, ODOMETRY_STATE's.
-_LANE = struct.Struct("<BBB4xHB" "Q13fB" "2x" "BBB4xHB" "Q13f" "173x" "2x")
-_LANE_KEY = (0xFD, 61, 0, HIL_SENSOR.msgid, 0)
+# the two low bytes of fields_updated, ODOMETRY_STATE's.
+_LANE = struct.Struct("<BBB4xHB" "Q13fH" "2x" "BBB4xHB" "Q13f" "173x" "2x")
+_LANE_KEY = (0xFD, 62, 0, HIL_SENSOR.msgid, 0)
 _STEP_PREFIX = {ODOMETRY.msgid: ODOMETRY_STATE}
 _SW_ID, _ZEROS9 = SWITCHES._id3, bytes(9)
 
@@ -151,14 +151,14 @@ _SW_ID, _ZEROS9 = SWITCHES._id3, bytes(9)
 def decode_step(data: bytes) -> list | None:
     """`decode_frames(data, {ODOMETRY: ODOMETRY_STATE})`: what the autopilot reads of a step
     datagram; the step's own layout (`encode_sensor_step`) through a fixed lane."""
-    if len(data) >= 330 and type(data) is bytes:
+    if len(data) >= 331 and type(data) is bytes:
         v = _LANE.unpack_from(data)
         if (v[:5] == _LANE_KEY and v[20] == 0xFD and v[21] == 233 and v[22] == 0
                 and v[23] == 331 and v[24] == 0):
             crc = _mcrf4xx
-            if (crc(data[1:71] + HIL_SENSOR._extra) == data[71] | data[72] << 8
-                    and crc(data[74:316] + ODOMETRY._extra) == data[316] | data[317] << 8):
-                r = data[318:]
+            if (crc(data[1:72] + HIL_SENSOR._extra) == data[72] | data[73] << 8
+                    and crc(data[75:317] + ODOMETRY._extra) == data[317] | data[318] << 8):
+                r = data[319:]
                 m = len(r) - 12
                 if 1 <= m <= 9 and r[0] == 0xFD and r[1] == m and r[2] == 0 and r[7:10] == _SW_ID:
                     if crc(r[1:-2] + SWITCHES._extra) != r[-2] | r[-1] << 8:
@@ -230,12 +230,12 @@ _ZEROS12 = (0.0,) * 12
 
 
 # The step's HIL_SENSOR and ODOMETRY have fixed lengths: HIL_SENSOR's payload ends in
-# fields_updated = SENSOR_FIELDS (< 256, so three of its bytes and `id` = 0 are dropped), ODOMETRY's
-# in quality = 100 (nothing dropped); their constant tails (unused sensors, covariances, frames)
-# are packed once.
-assert 0 < hil.SENSOR_FIELDS < 256
-_SENSOR_HEAD = struct.Struct("<BBBBBB3sQ6f")
-_SENSOR_TAIL = HIL_SENSOR.payload.pack(0, *(0.0,) * 13, hil.SENSOR_FIELDS, 0)[32:61]
+# fields_updated = SENSOR_FIELDS (< 65536 with a non-zero high byte, so two of its bytes and
+# `id` = 0 are dropped), ODOMETRY's in quality = 100 (nothing dropped); their constant tails
+# (unused sensors, covariances, frames) are packed once.
+assert 256 <= hil.SENSOR_FIELDS < 65536
+_SENSOR_HEAD = struct.Struct("<BBBBBB3sQ9f")
+_SENSOR_TAIL = HIL_SENSOR.payload.pack(0, *(0.0,) * 13, hil.SENSOR_FIELDS, 0)[44:62]
 _ODO_HEAD = struct.Struct("<BBBBBB3sQ3f4f6f")
 _SW_BODY = struct.Struct("<BBBBBB3sQB")
 _ODO_TAIL = ODOMETRY.payload.pack(0, *(0.0,) * 13, *_NAN21, *_NAN21, d.MAV_FRAME_LOCAL_NED,
@@ -243,10 +243,12 @@ _ODO_TAIL = ODOMETRY.payload.pack(0, *(0.0,) * 13, *_NAN21, *_NAN21, d.MAV_FRAME
 
 
 def sensor_wire(s: hil.SensorSample) -> tuple:
-    """(accel, gyro, p, q, v_body, w) of `s` in NED/FRD, the values `hil.sensor_messages` puts
-    on the wire (the same operations: v in the body frame as R.T @ v)."""
-    return (hil.flip(s.accel), hil.flip(s.gyro), hil.flip(s.p), hil.flip_q(s.q),
-            hil.flip(quat_to_matrix(_floats(s.q)).T @ s.v), hil.flip(s.w))
+    """(accel, gyro, mag, p, q, v_body, w) of `s` in NED/FRD, the values `hil.sensor_messages`
+    puts on the wire (the same operations: v in the body frame as R.T @ v); mag None without
+    a magnetometer."""
+    return (hil.flip(s.accel), hil.flip(s.gyro), None if s.mag is None else hil.flip(s.mag),
+            hil.flip(s.p), hil.flip_q(s.q), hil.flip(quat_to_matrix(_floats(s.q)).T @ s.v),
+            hil.flip(s.w))
 
 
 def _floats(a) -> list:
@@ -260,17 +262,19 @@ def encode_sensor_step(mav, s: hil.SensorSample) -> bytes:
     return encode_sensor_wire(mav, s.t_us, *sensor_wire(s), s.switches)
 
 
-def encode_sensor_wire(mav, t: int, a, g, p, q, v_body, w, switches: int) -> bytes:
-    """`encode_sensor_step` from the wire values of `sensor_wire` (signed frames via `encode`)."""
+def encode_sensor_wire(mav, t: int, a, g, m, p, q, v_body, w, switches: int) -> bytes:
+    """`encode_sensor_step` from the wire values of `sensor_wire` (signed frames, and a step
+    without a magnetometer, via `encode`)."""
     seq, sy, co, sg = mav.seq, mav.srcSystem, mav.srcComponent, mav.signing
-    if sg.sign_outgoing:
-        return (encode(HIL_SENSOR, (t, *a, *g, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                                    hil.SENSOR_FIELDS, 0), seq, sy, co, sg)
+    if sg.sign_outgoing or m is None:
+        imu = ((t, *a, *g, *m, 0.0, 0.0, 0.0, 0.0, hil.SENSOR_FIELDS, 0) if m is not None else
+               (t, *a, *g, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, hil.IMU_FIELDS, 0))
+        return (encode(HIL_SENSOR, imu, seq, sy, co, sg)
                 + encode(ODOMETRY, (t, *p, *q, *v_body, *w, *_NAN21, *_NAN21, d.MAV_FRAME_LOCAL_NED,
                                     d.MAV_FRAME_BODY_FRD, 0, d.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100),
                          seq, sy, co, sg)
                 + encode(SWITCHES, (t, switches), seq, sy, co, sg))
-    b1 = _SENSOR_HEAD.pack(61, 0, 0, seq, sy, co, HIL_SENSOR._id3, t, *a, *g) + _SENSOR_TAIL
+    b1 = _SENSOR_HEAD.pack(62, 0, 0, seq, sy, co, HIL_SENSOR._id3, t, *a, *g, *m) + _SENSOR_TAIL
     b2 = _ODO_HEAD.pack(233, 0, 0, seq, sy, co, ODOMETRY._id3, t, *p, *q, *v_body, *w) + _ODO_TAIL
     # LANDING_GEAR_SWITCHES: time_usec then states; with states = 0 the trailing zeros of the
     # little-endian time go too (at least one byte stays)

@@ -13,11 +13,13 @@ so users can ablate the plant as well as the controller:
 | lugre | `lugre.LuGre` (Eq. 4) | Bullet's Coulomb friction at μ_s |
 | imu | `sensors.Imu` (noise, bias walk, ±16 g / ±2000 °/s range, 16 bits, low-pass, 2 ms delay) | ideal IMU |
 | estimator_noise | `sensors.EstimatorNoise` + 2 ms delay (§3.1.1) | true state |
+| imu (also) | `sensors.Magnetometer` (Earth field rotated into the body, white noise) | noiseless field |
 | compliant_contact | surface k, d as Bullet contact stiffness/damping | rigid LCP contact with e_res |
 
 Every effect's parameters (the paper's values, and the documented choices where it gives
 none) can be overridden from the scenario: `[plant.params.esc]`, `.aero`, `.ground_effect`,
-`.lugre`, `.imu`, `.estimator`, `.perturbation`, with the field names of each effect's dataclass.
+`.lugre`, `.imu`, `.mag`, `.estimator`, `.perturbation`, with the field names of each effect's
+dataclass.
 
 The ESC transport delay τ_d is the HIL link's delay line (`link.DelayLine`, emulated on the
 wire, in simulation time), so the ESC model's own ring buffer stays off here: τ_d counts once.
@@ -38,7 +40,8 @@ Compiled step: the state read, ESC, aero, A15 and the wrench run as the kernels 
 their readable twins, equal to them bit for bit (tests/unit/test_step_kernels.py).
 
 Random sources: one `SeedSequence(seed)` spawns an independent stream per effect, so switching
-one effect off does not change the draws of the others.
+one effect off does not change the draws of the others (the magnetometer's is the sixth child:
+the first five, and so every flight from before it, draw as they did).
 """
 from __future__ import annotations
 
@@ -59,7 +62,8 @@ from . import ground_effect, perturbation, step_kernels as sk
 from .aero import RotorAero, RotorAeroParams
 from .esc import Esc, EscParams
 from .lugre import LuGre, LuGreParams
-from .sensors import EstimatorNoise, EstimatorNoiseParams, Imu, ImuParams, LimitSwitches
+from .sensors import (EstimatorNoise, EstimatorNoiseParams, Imu, ImuParams, LimitSwitches, MagParams,
+                      Magnetometer)
 from .world import Contacts, Plant, World
 from .zmp_truth import contact_plane_depth, true_zmp
 
@@ -75,7 +79,7 @@ ESTIMATOR_DELAY = 2e-3       # §3.1.1: the estimator stream is delayed like the
 PARAM_TABLES = {    # [plant.params.<name>] -> the effect's parameter dataclass
     "perturbation": perturbation.PerturbationParams, "esc": EscParams, "aero": RotorAeroParams,
     "ground_effect": ground_effect.GroundEffectParams, "lugre": LuGreParams, "imu": ImuParams,
-    "estimator": EstimatorNoiseParams,
+    "mag": MagParams, "estimator": EstimatorNoiseParams,
 }
 
 
@@ -239,7 +243,7 @@ class VehicleModel:
     def __init__(self, scenario: dict, dt: float = 1e-3):
         self.dt = dt
         self.effects = eff = effects_of(scenario["plant"])
-        seeds = np.random.SeedSequence(scenario["seed"]).spawn(5)
+        seeds = np.random.SeedSequence(scenario["seed"]).spawn(6)
         rng = [np.random.default_rng(s) for s in seeds]
         af = Airframe().with_overrides(**scenario["plant"]["airframe"])
         self.airframe = af
@@ -264,6 +268,7 @@ class VehicleModel:
         self.imu = Imu(imu if eff["imu"] else
                        dataclasses.replace(imu, noise=False, bias=False, lpf=False, delayed=False,
                                            saturate=False, quantize=False), rng[2])
+        self.mag = Magnetometer(params_of(pc, "mag", **({} if eff["imu"] else {"noise": False})), rng[5])
         self.estimator = EstimatorNoise(params_of(pc, "estimator", noise=eff["estimator_noise"]), rng[3])
         self.est_delay = FixedDelay(ESTIMATOR_DELAY if eff["estimator_noise"] else 0.0)
         self.switches = LimitSwitches()
@@ -346,7 +351,7 @@ class VehicleModel:
         mass, inertia, com = self._zmp_body
         self.zmp = true_zmp(mass, inertia, com, s.w, s.w_dot, f_true, self.thrust, self.airframe.arm,
                             self._zmp_depth)
-        return SensorSample(int(round(s.t * 1e6)), acc, gyro, pe, qe, ve, we, bits)
+        return SensorSample(int(round(s.t * 1e6)), acc, gyro, pe, qe, ve, we, bits, self.mag.sample(s.R))
 
     _est_last = (np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
 

@@ -1,9 +1,12 @@
-"""Sensor models (§3.1.1, Table 1, §2.3.2): IMU, estimator-output noise, leg limit switches.
+"""Sensor models (§3.1.1, Table 1, §2.3.2): IMU, magnetometer, estimator-output noise, leg limit
+switches.
 
 IMU path, per axis: truth + white noise + random-walk bias → saturation at the full-scale
 range → first-order low-pass → quantisation to the output resolution → 2 ms transport delay
 (ring buffer). Estimator outputs (what the paper's EKF stream would carry) get zero-mean
-Gaussian noise; attitude noise is a small random rotation.
+Gaussian noise; attitude noise is a small random rotation. Magnetometer (not in the paper; what
+PX4's health checks and ground stations expect of a vehicle): a constant Earth field in the
+world frame rotated into the body, plus white noise.
 """
 from __future__ import annotations
 
@@ -11,6 +14,24 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+NOISE_BLOCK = 256                    # samples of noise drawn at once (same stream)
+
+
+class NormalStream:
+    """A sensor's standard normals, `WIDTH` per sample, drawn NOISE_BLOCK samples at once from
+    its generator `_rng`: the same sequence as one `standard_normal(WIDTH)` per sample."""
+
+    WIDTH = 12
+    _block: list = []
+    _draw_i = 0
+
+    def _normals(self) -> list:
+        i, n = self._draw_i, self.WIDTH
+        if i >= len(self._block):
+            self._block, i = self._rng.standard_normal(n * NOISE_BLOCK).tolist(), 0
+        self._draw_i = i + n
+        return self._block[i:i + n]
 
 
 @dataclass(frozen=True)
@@ -40,7 +61,7 @@ class ImuParams:
     quantize: bool = True
 
 
-class Imu:
+class Imu(NormalStream):
     """Accelerometer and gyroscope in body FLU; `sample` once per physics step."""
 
     def __init__(self, params: ImuParams | None = None, rng: np.random.Generator | None = None):
@@ -71,18 +92,6 @@ class Imu:
     def counts(self) -> dict:
         """Samples clipped at the full-scale range since the last reset."""
         return {"acc_clipped": self.acc_clipped, "gyro_clipped": self.gyro_clipped}
-
-    def _normals(self) -> list:
-        """The next 12 standard normals of the stream: drawn in blocks, the same sequence as
-        one `standard_normal(12)` per sample."""
-        i = self._draw_i
-        if i >= len(self._block):
-            self._block, i = self._rng.standard_normal(12 * NOISE_BLOCK).tolist(), 0
-        self._draw_i = i + 12
-        return self._block[i:i + 12]
-
-    _block: list = []
-    _draw_i = 0
 
     def _configure(self, dt: float, x: list) -> None:
         self._dt = dt
@@ -187,9 +196,6 @@ def _round_half_even(v: float) -> float:
     return math.copysign(float(round(v)), v) if math.isfinite(v) else v
 
 
-NOISE_BLOCK = 256                    # samples of noise drawn at once (same stream)
-
-
 @dataclass(frozen=True)
 class EstimatorNoiseParams:
     attitude_sigma: float = 0.005     # [rad] per axis, as a random rotation (Table 1)
@@ -199,7 +205,7 @@ class EstimatorNoiseParams:
     noise: bool = True
 
 
-class EstimatorNoise:
+class EstimatorNoise(NormalStream):
     """Corrupts the true state into the estimator stream the autopilot receives."""
 
     def __init__(self, params: EstimatorNoiseParams | None = None,
@@ -238,17 +244,6 @@ class EstimatorNoise:
         w = par.rate_sigma * n[6:9] + w_b
         return p, v, _attitude_noise(q_wxyz, par.attitude_sigma, n.tolist()), w
 
-    def _normals(self) -> list:
-        """The next 12 standard normals, drawn in blocks (the stream of `standard_normal(12)`
-        per sample)."""
-        i = self._draw_i
-        if i >= len(self._block):
-            self._block, i = self._rng.standard_normal(12 * NOISE_BLOCK).tolist(), 0
-        self._draw_i = i + 12
-        return self._block[i:i + 12]
-
-    _block: list = []
-    _draw_i = 0
 
 
 def _attitude_noise(q_wxyz, a: float, n: list) -> np.ndarray:
@@ -266,6 +261,69 @@ def _attitude_noise(q_wxyz, a: float, n: list) -> np.ndarray:
                   qw * dy - qx * dz + qy * dw + qz * dx,
                   qw * dz + qx * dy - qy * dx + qz * dw))
     return q / math.sqrt(float(q @ q))
+
+
+@dataclass(frozen=True)
+class MagParams:
+    # Earth's field at PX4 SITL's default home (landing_contract.geo.HOME_LAT/LON, Zurich), from
+    # the World Magnetic Model for 2025, rounded: declination east of true north, inclination
+    # (dip) below the horizontal, total intensity.
+    declination_deg: float = 3.2
+    inclination_deg: float = 63.6
+    strength_gauss: float = 0.483
+    # white noise σ per axis and sample [gauss]: the 0.4 mG/√Hz noise density of PX4's Gazebo
+    # magnetometer at the 1 kHz sample rate (0.4e-3 · √1000)
+    sigma: float = 0.01265
+    noise: bool = True
+
+    def __post_init__(self) -> None:
+        # bounded so that every reading fits HIL_SENSOR's float32 fields
+        for name, lo, hi in (("declination_deg", -180.0, 180.0), ("inclination_deg", -90.0, 90.0),
+                             ("strength_gauss", 0.0, 10.0), ("sigma", 0.0, 1.0)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and lo <= v <= hi):
+                raise ValueError(f"plant.params.mag.{name} must be a number in [{lo:g}, {hi:g}], got {v!r}")
+
+
+def earth_field(p: MagParams) -> tuple[float, float, float]:
+    """The field of `p` in the world frame (x north, y west, z up) [gauss]: NED (B cos I cos D,
+    B cos I sin D, B sin I) with east and down negated."""
+    d, i, b = math.radians(p.declination_deg), math.radians(p.inclination_deg), p.strength_gauss
+    h = b * math.cos(i)
+    return (h * math.cos(d), -h * math.sin(d), -b * math.sin(i))
+
+
+class Magnetometer(NormalStream):
+    """Three-axis magnetometer in body FLU [gauss]: m_b = Rᵀ m_w + σ n, the constant Earth field
+    m_w rotated into the body by the true attitude, white noise from its own stream."""
+
+    WIDTH = 3
+
+    def __init__(self, params: MagParams | None = None, rng: np.random.Generator | None = None):
+        self.p = params or MagParams()
+        self._rng = rng if rng is not None else np.random.default_rng(0)
+        self.field_w = earth_field(self.p)
+
+    def sample(self, R) -> tuple[float, float, float]:
+        """One sample; R: body -> world rotation (3 x 3). Plain floats, the operations of
+        `sample_reference` in its order."""
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist() if hasattr(R, "tolist") else R
+        w0, w1, w2 = self.field_w
+        m0 = r00 * w0 + r10 * w1 + r20 * w2
+        m1 = r01 * w0 + r11 * w1 + r21 * w2
+        m2 = r02 * w0 + r12 * w1 + r22 * w2
+        if self.p.noise:
+            n, sg = self._normals(), self.p.sigma
+            return (m0 + sg * n[0], m1 + sg * n[1], m2 + sg * n[2])
+        return (m0, m1, m2)
+
+    def sample_reference(self, R) -> tuple[float, float, float]:
+        """`sample` in numpy (the readable twin, held equal in the tests)."""
+        R, m_w = np.asarray(R, dtype=float), np.array(self.field_w)
+        m = (R[0] * m_w[0] + R[1] * m_w[1]) + R[2] * m_w[2]    # Rᵀ m_w, row by row
+        if self.p.noise:
+            m = m + self.p.sigma * np.array(self._normals())
+        return tuple(m.tolist())
 
 
 class LimitSwitches:

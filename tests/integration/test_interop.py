@@ -98,6 +98,8 @@ def test_qgc_connect_sequence_and_a_global_frame_mission_with_pymavlink(stack):
             recv(conn, kind)
         ss = recv(conn, "SYS_STATUS")
         assert ss.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
+        mag = M.MAV_SYS_STATUS_SENSOR_3D_MAG                    # from the vehicle's magnetometer
+        assert ss.onboard_control_sensors_present & ss.onboard_control_sensors_health & mag
         assert ss.voltage_battery > 11000
         # mission: download (empty), upload in GLOBAL_RELATIVE_ALT_INT, download again
         assert download(conn) == []

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from autopilot.control import load_variants
 from autopilot.gcs_link import GcsLink, ParamTable
-from autopilot.hil import RESET, HilClient
+from autopilot.hil import RESET, HilClient, mag_health
 from autopilot.modes import Modes
 from landing_contract import hil
 from landing_contract.controllers import PARAMS
@@ -158,11 +158,11 @@ def test_an_oversized_datagram_is_dropped_before_parsing(gcs_end):
 vec3 = st.tuples(f32, f32, f32)
 
 
-def _sample_frames(mav, t_us, a, g, p, q, v, w, sw):
+def _sample_frames(mav, t_us, a, g, p, q, v, w, sw, mag=(0.0, 0.0, 0.0)):
     """The vehicle's three frames with arbitrary fields (not via SensorSample: its NED
     conversion would already turn inf into NaN)."""
     return b"".join(m.pack(mav) for m in (
-        d.MAVLink_hil_sensor_message(t_us, *a, *g, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+        d.MAVLink_hil_sensor_message(t_us, *a, *g, *mag, 0.0, 0.0, 0.0, 0.0,
                                      hil.SENSOR_FIELDS, 0),
         d.MAVLink_odometry_message(t_us, d.MAV_FRAME_LOCAL_NED, d.MAV_FRAME_BODY_FRD, *p, list(q), *v,
                                    *w, [math.nan] * 21, [math.nan] * 21, 0, d.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100),
@@ -183,7 +183,7 @@ def hil_end(instance):
 @FUZZ
 @given(st.lists(st.one_of(
     st.tuples(st.integers(0, 2**63), vec3, vec3, vec3, st.tuples(f32, f32, f32, f32), vec3, vec3,
-              st.integers(0, 255)),
+              st.integers(0, 255), vec3),
     st.binary(max_size=4 * FRAME_MAX)), min_size=1, max_size=5))
 def test_the_hil_client_flies_only_finite_samples_and_answers_finitely(hil_end, inputs):
     client, vehicle, _ = hil_end
@@ -199,6 +199,8 @@ def test_the_hil_client_flies_only_finite_samples_and_answers_finitely(hil_end, 
             continue
         for name in ("accel", "gyro", "p", "q", "v", "w"):
             assert np.isfinite(getattr(s, name)).all()
+        present, healthy = mag_health(s.mag)         # any magnetometer reading: judged, no crash
+        assert present and (not healthy or all(math.isfinite(c) for c in s.mag))
         client.send_actuators(s.t_us, [math.nan, 2.0, 0.1, -0.1], True, True)   # held instead
     for m in _drain(vehicle):
         if m.get_type() == "HIL_ACTUATOR_CONTROLS":

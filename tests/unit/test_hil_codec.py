@@ -4,6 +4,7 @@ import os
 import re
 import struct
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -141,18 +142,20 @@ def test_decode_takes_what_pymavlink_takes_and_rejects_the_rest(data, layouts, s
         assert len(mine) == len(sent)        # an intact datagram is always taken
 
 
-def _sample(draw_floats, t_us, switches, rng):
+def _sample(draw_floats, t_us, switches, rng, mag=True):
+    """A step's sample from 18 floats: accel, gyro, p, v, w, and the magnetometer (or none)."""
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)
     return hil.SensorSample(t_us, *(np.array(draw_floats[i:i + 3]) for i in (0, 3, 6)), q,
-                            np.array(draw_floats[9:12]), np.array(draw_floats[12:15]), switches)
+                            np.array(draw_floats[9:12]), np.array(draw_floats[12:15]), switches,
+                            tuple(draw_floats[15:18]) if mag else None)
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.floats(-1e4, 1e4), min_size=15, max_size=15), st.integers(0, 2**63),
-       st.integers(0, 15), st.integers(0, 2**32 - 1), link_state())
-def test_sensor_step_datagram_is_pymavlinks(vals, t_us, switches, seed, state):
-    s = _sample(vals, t_us, switches, np.random.default_rng(seed))
+@given(st.lists(st.floats(-1e4, 1e4), min_size=18, max_size=18), st.integers(0, 2**63),
+       st.integers(0, 15), st.integers(0, 2**32 - 1), link_state(), st.booleans())
+def test_sensor_step_datagram_is_pymavlinks(vals, t_us, switches, seed, state, mag):
+    s = _sample(vals, t_us, switches, np.random.default_rng(seed), mag)
     mine, ref = _mav(state), _mav(state)
     assert hc.encode_sensor_step(mine, s) == b"".join(m.pack(ref) for m in hil.sensor_messages(s))
     assert mine.signing.timestamp == ref.signing.timestamp
@@ -205,10 +208,11 @@ def test_truncated_payload_decodes_to_the_zeros_it_dropped():
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.floats(-1e4, 1e4), min_size=15, max_size=15), st.integers(0, 2**40),
-       st.integers(0, 15), st.integers(0, 2**32 - 1), st.integers(-1, 400), st.integers(0, 255))
-def test_decode_step_reads_the_step_datagram_as_decode_frames(vals, t_us, switches, seed, k, x):
-    s = _sample(vals, t_us, switches, np.random.default_rng(seed))
+@given(st.lists(st.floats(-1e4, 1e4), min_size=18, max_size=18), st.integers(0, 2**40),
+       st.integers(0, 15), st.integers(0, 2**32 - 1), st.integers(-1, 400), st.integers(0, 255),
+       st.booleans())
+def test_decode_step_reads_the_step_datagram_as_decode_frames(vals, t_us, switches, seed, k, x, mag):
+    s = _sample(vals, t_us, switches, np.random.default_rng(seed), mag)
     gram = bytearray(hc.encode_sensor_step(d.MAVLink(None, 1, 1), s))
     if 0 <= k < len(gram):                           # one byte changed (or none)
         gram[k] = x
@@ -224,6 +228,15 @@ def test_decode_step_reads_the_step_datagram_as_decode_frames(vals, t_us, switch
 @pytest.mark.parametrize("switches", [0, 1, 15])
 def test_switch_frame_truncation_at_byte_boundaries(t_us, switches):
     """With no switch pressed MAVLink 2 drops the time's high zero bytes too (one byte stays)."""
-    s = _sample(list(range(15)), t_us, switches, np.random.default_rng(0))
+    s = _sample(list(range(18)), t_us, switches, np.random.default_rng(0))
     mav = d.MAVLink(None, 1, 1)
     assert hc.encode_sensor_step(mav, s) == b"".join(m.pack(mav) for m in hil.sensor_messages(s))
+
+
+def test_the_magnetometer_is_on_the_wire_in_frd_with_its_fields_updated_bits():
+    s = _sample([0.0] * 15 + [0.2, -0.05, -0.4], 1000, 0, np.random.default_rng(0))
+    (L, f), *_ = hc.decode_step(hc.encode_sensor_step(d.MAVLink(None, 1, 1), s))
+    assert L is hc.HIL_SENSOR and f[7:10] == (np.float32(0.2), np.float32(0.05), np.float32(0.4))
+    assert f[14] == hil.SENSOR_FIELDS and f[14] & hil.MAG_FIELDS == hil.MAG_FIELDS
+    (L, f), *_ = hc.decode_frames(hc.encode_sensor_step(d.MAVLink(None, 1, 1), replace(s, mag=None)))
+    assert f[7:10] == (0.0, 0.0, 0.0) and f[14] == hil.IMU_FIELDS    # no magnetometer: no mag bits

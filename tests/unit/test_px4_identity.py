@@ -1,6 +1,6 @@
 """The autopilot as PX4 presents it: custom-mode encoding (PX4's px4_custom_mode.h numbers),
 AUTOPILOT_VERSION's capabilities, the geodetic conversion of global-frame missions, the battery
-model, the arming checks and auto-disarm."""
+model, the arming checks and auto-disarm, the magnetometer's health (SYS_STATUS 3D_MAG)."""
 from __future__ import annotations
 
 import math
@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from autopilot import px4, safety
+from autopilot.hil import mag_health
 from autopilot.modes import Modes
 from autopilot.telemetry import Battery
 from landing_contract import geo
@@ -154,3 +155,11 @@ def test_offboard_flies_a_velocity_setpoint_and_holds_when_the_stream_stops():
     for k in range(501, 1600):                                 # the stream stops at 0.5 s
         ref = mo.update(k * 1e-3, p, np.zeros(3), 0)
     assert mo.s.mode == "AUTO.LOITER" and ("offboard_lost", pytest.approx(1.501, abs=1e-3)) in mo.s.events
+
+
+def test_the_magnetometer_is_present_when_it_arrives_and_healthy_when_finite_and_earthlike():
+    assert mag_health(None) == (False, False)                       # HIL_SENSOR had no mag bits
+    assert mag_health((0.21, -0.01, -0.43)) == (True, True)         # Zurich's 0.48 G
+    for bad in ((0.0, 0.0, 0.0), (5.0, 0.0, 0.0), (math.nan, 0.2, 0.4), (math.inf, 0.0, 0.0),
+                (1e300, 1e300, 0.0)):
+        assert mag_health(bad) == (True, False), bad

@@ -1,12 +1,16 @@
 """Sensors (§3.1.1, Table 1, §2.3.2): limit-switch hysteresis, IMU delay/filter/noise/bias,
-estimator-output noise."""
+estimator-output noise, the magnetometer's field."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from sitl.sensors import (EstimatorNoise, EstimatorNoiseParams, Imu, ImuParams, LimitSwitches)
+from landing_contract.hil import flip
+from landing_contract.linalg import quat_to_matrix
+from sitl.sensors import (EstimatorNoise, EstimatorNoiseParams, Imu, ImuParams, LimitSwitches,
+                          MagParams, Magnetometer)
 
 
 def test_switch_toggles_exactly_once_each_way_through_the_thresholds():
@@ -205,3 +209,38 @@ def test_a_hard_touchdown_reads_at_most_full_scale_and_is_counted():
     assert peak_read <= m.imu.p.acc_range * (1 + 1e-12)
     assert m.imu.counts()["acc_clipped"] >= 1
     m.close()
+
+
+def test_magnetometer_rotates_the_earth_field_into_the_body_by_hand():
+    """Dip 60°, declination 0, 0.5 G: NED (0.25, 0, 0.433). Level, nose north: FLU (0.25, 0,
+    -0.433). Yawed 90° left (nose west): north lies to the right, body y (left) reads -0.25;
+    on the wire (FRD) that is +0.25 right and +0.433 down, as PX4 expects north of the equator."""
+    mag = Magnetometer(MagParams(inclination_deg=60.0, declination_deg=0.0, strength_gauss=0.5,
+                                 noise=False))
+    down = 0.5 * math.sin(math.radians(60.0))
+    assert mag.sample(np.eye(3)) == pytest.approx((0.25, 0.0, -down), abs=1e-12)
+    c = math.sqrt(0.5)
+    west = mag.sample(quat_to_matrix((c, 0.0, 0.0, c)))         # +90° about world z (up)
+    assert west == pytest.approx((0.0, -0.25, -down), abs=1e-12)
+    assert flip(west) == pytest.approx([0.0, 0.25, down], abs=1e-12)
+    east = Magnetometer(MagParams(inclination_deg=0.0, declination_deg=90.0, strength_gauss=1.0,
+                                  noise=False)).sample(np.eye(3))
+    assert east == pytest.approx((0.0, -1.0, 0.0), abs=1e-12)   # a field to the east: -y (west)
+
+
+def test_magnetometer_noise_is_white_with_its_sigma_and_keeps_the_field_mean():
+    p = MagParams()
+    mag = Magnetometer(p, np.random.default_rng(4))
+    clean = np.array(Magnetometer(replace(p, noise=False)).sample(np.eye(3)))
+    m = np.array([mag.sample(np.eye(3)) for _ in range(20000)]) - clean
+    assert np.abs(m.mean(axis=0)).max() < 4 * p.sigma / math.sqrt(20000)
+    assert m.std(axis=0) == pytest.approx([p.sigma] * 3, rel=0.03)
+    assert abs(np.corrcoef(m[1:, 0], m[:-1, 0])[0, 1]) < 0.03                 # white
+    assert np.linalg.norm(clean) == pytest.approx(p.strength_gauss)
+
+
+@pytest.mark.parametrize("bad", [{"strength_gauss": 1e300}, {"sigma": math.nan}, {"inclination_deg": 91.0},
+                                 {"declination_deg": math.inf}, {"sigma": "0.1"}])
+def test_magnetometer_parameters_out_of_range_are_one_sentence(bad):
+    with pytest.raises(ValueError, match=r"plant\.params\.mag\.\w+ must be a number in"):
+        MagParams(**bad)

@@ -13,7 +13,8 @@ from landing_contract.airframe import NOMINAL, command_from_speed
 from landing_contract.linalg import cross3, quat_to_matrix
 from landing_contract.scenario import defaults, merge
 from sitl.plant import VehicleModel
-from sitl.sensors import NOISE_BLOCK, EstimatorNoise, EstimatorNoiseParams, Imu, ImuParams
+from sitl.sensors import (NOISE_BLOCK, EstimatorNoise, EstimatorNoiseParams, Imu, ImuParams, MagParams,
+                          Magnetometer)
 from sitl.world import Contacts, sort_contacts, sort_contacts_reference
 
 FAST = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -148,6 +149,19 @@ def test_estimator_floats_are_the_numpy_twin_on_the_same_stream(n, seed, q, nois
     for _ in range(n):
         a, b = fast.sample(p, v, qn, w), ref.sample_reference(p, v, qn, w)
         assert all(x.tobytes() == y.tobytes() for x, y in zip(a, b))
+
+
+@FAST
+@given(n=st.integers(1, 30), seed=st.integers(0, 2 ** 32 - 1), q=quat, noise=st.booleans(),
+       dip=st.floats(-90.0, 90.0), dec=st.floats(-180.0, 180.0))
+def test_magnetometer_floats_are_the_numpy_twin_on_the_same_stream(n, seed, q, noise, dip, dec):
+    par = MagParams(inclination_deg=dip, declination_deg=dec, noise=noise)
+    fast = Magnetometer(par, np.random.default_rng(seed))
+    ref = Magnetometer(par, np.random.default_rng(seed))
+    R = rotation(q)
+    for _ in range(n):
+        a, b = fast.sample(R), ref.sample_reference(R)
+        assert np.array(a).tobytes() == np.array(b).tobytes()
 
 
 @FAST
