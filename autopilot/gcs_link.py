@@ -45,6 +45,11 @@ WHOLE_PARAMS = {d.MAV_CMD_MISSION_START: (0,), d.MAV_CMD_DO_CHANGE_SPEED: (0,),
                 d.MAV_CMD_DO_SET_MODE: (0, 1, 2), d.MAV_CMD_REQUEST_MESSAGE: (0,),
                 d.MAV_CMD_SET_MESSAGE_INTERVAL: (0, 1), d.MAV_CMD_GET_MESSAGE_INTERVAL: (0,)}
 
+#: the commands answered with a message: REQUEST_MESSAGE names it in param1, the others imply it
+_REQUESTS = {d.MAV_CMD_REQUEST_MESSAGE: None,
+             d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: d.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+             d.MAV_CMD_REQUEST_PROTOCOL_VERSION: d.MAVLINK_MSG_ID_PROTOCOL_VERSION}
+
 
 def _whole(x: float) -> bool:
     return math.isfinite(x) and abs(x) < 2 ** 31
@@ -96,7 +101,8 @@ class GcsLink:
     def build(self, name: str):
         if self.state and not state_ok(self.state):
             # a non-finite estimate is never reported: only what needs no estimate is sent
-            if name not in ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "AUTOPILOT_VERSION"):
+            if name not in ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "AUTOPILOT_VERSION",
+                            "PROTOCOL_VERSION"):
                 return None
             kept, self.state = self.state, {}
             try:
@@ -301,8 +307,8 @@ class GcsLink:
         elif cmd == d.MAV_CMD_DO_SET_MODE:
             name = px4.decode(p[1], p[2]) if int(p[0]) & d.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED else None
             ok, why = self._set_mode(name, here)
-        elif cmd in (d.MAV_CMD_REQUEST_MESSAGE, d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            mid = int(p[0]) if cmd == d.MAV_CMD_REQUEST_MESSAGE else d.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+        elif cmd in _REQUESTS:
+            mid = int(p[0]) if cmd == d.MAV_CMD_REQUEST_MESSAGE else _REQUESTS[cmd]
             msg = self.build(NAMES.get(mid, ""))
             if msg is not None:
                 self._ack(cmd, True, addr)
@@ -327,8 +333,6 @@ class GcsLink:
                 self._reply([d.MAVLink_message_interval_message(int(p[0]), int(iv * 1e6) if iv > 0 else -1)], addr)
                 return
             why = f"message {int(p[0])} is not streamed"
-        # MAV_CMD_REQUEST_PROTOCOL_VERSION: the dialect (pymavlink's common.xml) has no
-        # PROTOCOL_VERSION message to answer with, so it is UNSUPPORTED, as PX4 answers without it
         self._ack(cmd, ok, addr, why)
         if ok and cmd in (d.MAV_CMD_COMPONENT_ARM_DISARM, d.MAV_CMD_DO_SET_MODE, d.MAV_CMD_NAV_TAKEOFF,
                           d.MAV_CMD_NAV_LAND, d.MAV_CMD_NAV_RETURN_TO_LAUNCH, d.MAV_CMD_MISSION_START):

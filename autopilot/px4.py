@@ -1,11 +1,15 @@
 """How the autopilot presents itself as PX4: its custom-mode encoding, the modes it flies, the
-AUTOPILOT_VERSION it reports.
+AUTOPILOT_VERSION and PROTOCOL_VERSION it reports.
 
 PX4's custom_mode (px4_custom_mode.h) is main_mode << 16 | sub_mode << 24; DO_SET_MODE carries
 the same two numbers as param2 (main) and param3 (sub), SET_MODE the packed word. QGC, MAVSDK
 and MAVProxy pick PX4's mode names from HEARTBEAT.autopilot = MAV_AUTOPILOT_PX4.
 """
 from __future__ import annotations
+
+import hashlib
+from importlib.metadata import PackageNotFoundError, version as _dist_version
+from pathlib import Path
 
 from landing_contract.mavlink import incline_landing as d
 
@@ -56,3 +60,27 @@ def autopilot_version() -> d.MAVLink_autopilot_version_message:
     return d.MAVLink_autopilot_version_message(
         CAPABILITIES, FLIGHT_SW, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, VENDOR_ID, PRODUCT_ID, UID,
         [0] * 18)
+
+
+def _hash8(data: bytes) -> list[int]:
+    return list(hashlib.sha256(data).digest()[:8])
+
+
+def _library() -> bytes:
+    try:
+        return f"pymavlink {_dist_version('pymavlink')}".encode()
+    except PackageNotFoundError:               # pragma: no cover - pymavlink is a dependency
+        return b"pymavlink"
+
+
+# PROTOCOL_VERSION's two 8-byte hashes. MAVLink asks for git hashes of the spec and of the
+# library; this stack has neither git checkout at run time, so they are the first 8 bytes of
+# the SHA-256 of the project's dialect XML (incline_landing.xml, which includes pymavlink's
+# common.xml) and of "pymavlink <version>" (the library that generated and parses the dialect).
+SPEC_HASH = _hash8((Path(d.__file__).with_name("incline_landing.xml")).read_bytes())
+LIBRARY_HASH = _hash8(_library())
+
+
+def protocol_version() -> d.MAVLink_protocol_version_message:
+    """MAVLink 2 only (version 200), MAVLink 1 understood (min 100): the answer to 519."""
+    return d.MAVLink_protocol_version_message(200, 100, 200, SPEC_HASH, LIBRARY_HASH)

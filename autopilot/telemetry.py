@@ -29,7 +29,7 @@ STREAMS = {
     "MISSION_CURRENT": 1.0,
 }
 #: also answered on MAV_CMD_REQUEST_MESSAGE, not streamed
-ON_REQUEST = ("AUTOPILOT_VERSION", "HEARTBEAT")
+ON_REQUEST = ("AUTOPILOT_VERSION", "HEARTBEAT", "PROTOCOL_VERSION")
 MSG_IDS = {name: getattr(d, f"MAVLINK_MSG_ID_{name}") for name in (*STREAMS, *ON_REQUEST)}
 NAMES = {v: k for k, v in MSG_IDS.items()}
 
@@ -142,6 +142,9 @@ class Telemetry:
         if name == "AUTOPILOT_VERSION":
             from .px4 import autopilot_version
             return autopilot_version()
+        if name == "PROTOCOL_VERSION":
+            from .px4 import protocol_version
+            return protocol_version()
         if name == "SYS_STATUS":
             present, enabled, healthy = self.sys_status_bits()
             b = self.battery

@@ -3,7 +3,9 @@ drives them: PX4 modes, message requests and intervals, missions in global frame
 rally, hostile commands. No physics: the link is fed a state as the loop would feed it."""
 from __future__ import annotations
 
+import hashlib
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -198,3 +200,22 @@ def test_offboard_needs_a_setpoint_stream_and_refuses_what_it_cannot_fly(link):
     assert command(gl, gcs, M.MAV_CMD_DO_SET_MODE, custom, 6, 0) == M.MAV_RESULT_ACCEPTED
     assert gl.modes.s.mode == "OFFBOARD"
     assert gl.modes.setpoint.p.tolist() == [1.0, -2.0, 3.0]    # NED -> the world's z up
+
+
+def test_protocol_version_answers_519_and_request_message_300(link):
+    """MAV_CMD_REQUEST_PROTOCOL_VERSION: ACCEPTED, then PROTOCOL_VERSION (MAVLink 2, 1 understood,
+    the dialect XML's and pymavlink's hashes); MAV_CMD_REQUEST_MESSAGE 300 the same message."""
+    from autopilot import px4
+    gl, gcs = link
+    gcs.mav = d.MAVLink(gcs, srcSystem=255, srcComponent=190)   # pymavlink's common lacks 300
+    gcs.mav.robust_parsing = True
+    assert command(gl, gcs, M.MAV_CMD_REQUEST_PROTOCOL_VERSION, 1) == M.MAV_RESULT_ACCEPTED
+    for send in (lambda: gcs.mav.command_long_send(1, 1, M.MAV_CMD_REQUEST_PROTOCOL_VERSION, 0, 1,
+                                                   0, 0, 0, 0, 0, 0),
+                 lambda: gcs.mav.command_long_send(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, 300,
+                                                   0, 0, 0, 0, 0, 0)):
+        pv = ask(gl, gcs, send, "PROTOCOL_VERSION")
+        assert (pv.version, pv.min_version, pv.max_version) == (200, 100, 200)
+        assert list(pv.spec_version_hash) == px4.SPEC_HASH and list(pv.library_version_hash) == px4.LIBRARY_HASH
+    xml = (Path(d.__file__).with_name("incline_landing.xml")).read_bytes()
+    assert px4.SPEC_HASH == list(hashlib.sha256(xml).digest()[:8])
