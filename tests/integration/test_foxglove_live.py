@@ -5,11 +5,7 @@ Real time: run under the heavy lock."""
 from __future__ import annotations
 
 import json
-import os
-import signal
 import struct
-import subprocess
-import sys
 import time
 
 import pytest
@@ -19,19 +15,16 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from gcs.foxglove_live import port
 
+from .stacks import sitl_up
+
 pytestmark = pytest.mark.integration
 INSTANCE = 45
 
 
 @pytest.fixture(scope="module")
 def stack():
-    p = subprocess.Popen([sys.executable, "-m", "sitl.cli", "up", "--instance", str(INSTANCE)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    banner = [p.stdout.readline() for _ in range(5)]
-    yield p, banner
-    if p.poll() is None:
-        os.killpg(p.pid, signal.SIGINT)
-        p.wait(timeout=10)
+    with sitl_up(INSTANCE, banner_lines=5) as s:
+        yield s
 
 
 def sdk_class(name: str):

@@ -5,10 +5,6 @@ download and upload in a global frame, PX4 mode change, arm, fly the mission, la
 from __future__ import annotations
 
 import asyncio
-import os
-import signal
-import subprocess
-import sys
 import time
 
 import pytest
@@ -17,6 +13,8 @@ from pymavlink import mavutil
 from landing_contract import geo
 from landing_contract.ports import Ports
 
+from .stacks import sitl_up
+
 pytestmark = pytest.mark.integration
 INSTANCE = 43
 M = mavutil.mavlink
@@ -24,14 +22,8 @@ M = mavutil.mavlink
 
 @pytest.fixture(scope="module")
 def stack():
-    p = subprocess.Popen([sys.executable, "-m", "sitl.cli", "up", "--instance", str(INSTANCE),
-                          "--controller", "baseline"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    [p.stdout.readline() for _ in range(4)]
-    yield p
-    if p.poll() is None:
-        os.killpg(p.pid, signal.SIGINT)
-        p.wait(timeout=10)
+    with sitl_up(INSTANCE, "--controller", "baseline") as s:
+        yield s
 
 
 def recv(conn, kind, timeout=10.0, pred=lambda m: True):

@@ -13,19 +13,16 @@ from gcs.score import read_metadata, score_log
 from landing_contract.mavlink import incline_landing as d
 from landing_contract.ports import Ports
 
+from .stacks import sitl_up
+
 pytestmark = pytest.mark.integration
 INSTANCE = 41
 
 
 @pytest.fixture(scope="module")
 def stack():
-    p = subprocess.Popen([sys.executable, "-m", "sitl.cli", "up", "--instance", str(INSTANCE)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    banner = [p.stdout.readline() for _ in range(4)]
-    yield p, banner
-    if p.poll() is None:
-        os.killpg(p.pid, signal.SIGINT)
-        p.wait(timeout=10)
+    with sitl_up(INSTANCE) as s:
+        yield s
 
 
 def test_sitl_up_prints_the_endpoints(stack):
