@@ -1,10 +1,19 @@
 """`sitl up` driven by the real client libraries, the way their users drive a PX4 vehicle:
 pymavlink in QGC's connect sequence (heartbeat, version, full parameter download, mission
 download and upload in a global frame, PX4 mode change, arm, fly the mission, land), MAVSDK
-(connect, wait for health, arm, take off, hold, an OFFBOARD position, land). Real time: run under the heavy lock."""
+(connect, wait for health, arm, take off, hold, an OFFBOARD position, land), MAVProxy's command line
+headless on its stdin (PX4's mode names, mode changes, arm, take off, land). Real time: run under
+the heavy lock."""
 from __future__ import annotations
 
 import asyncio
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
 import time
 
 import pytest
@@ -189,3 +198,72 @@ def test_mavsdk_waits_for_health_arms_takes_off_holds_flies_offboard_and_lands(s
             assert not await tel.in_air()
 
     asyncio.run(fly())
+
+
+class MavProxy:
+    """`mavproxy.py` as a user runs it without a GUI: its core and the command modules (mode,
+    arm, cmdlong), commands typed on its stdin, its console read line by line."""
+
+    def __init__(self, port: int, cwd) -> None:
+        self.p = subprocess.Popen(
+            [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{port}", "--no-state",
+             "--default-modules=mode,arm,cmdlong"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=cwd,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=True)
+        self.lines: queue.Queue = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=lambda: [self.lines.put(ln) for ln in self.p.stdout], daemon=True).start()
+
+    def type(self, line: str) -> None:
+        self.p.stdin.write(line + "\n")
+        self.p.stdin.flush()
+
+    def expect(self, pattern: str, timeout: float = 15.0) -> str:
+        """The first console line from now on matching `pattern`."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            try:
+                ln = self.lines.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.seen.append(ln)
+            if re.search(pattern, ln):
+                return ln
+        raise AssertionError(f"MAVProxy printed no {pattern!r} within {timeout} s; last lines:\n"
+                             + "".join(self.seen[-15:]))
+
+    def close(self) -> None:
+        if self.p.poll() is None:
+            os.killpg(self.p.pid, signal.SIGTERM)
+            self.p.wait(timeout=10)
+
+
+def test_mavproxy_headless_knows_px4_changes_modes_arms_takes_off_and_lands(stack, tmp_path):
+    """MAVProxy 1.8.75's `mode NAME` fails in the client for every PX4 vehicle (pymavlink's
+    px4_map holds (base, main, sub) tuples that `set_mode` packs as one float: "required
+    argument is not a float"), so the modes go as MAVProxy's own `long DO_SET_MODE 1 main sub`,
+    the COMMAND_LONG that `mode` means to send."""
+    mp = MavProxy(Ports(INSTANCE).gcs, tmp_path)
+    try:
+        mp.expect(r"Detected vehicle 1:1", 30)
+        mp.expect(r"Mode POSCTL")                                # PX4's names, not Mode(196608)
+        mp.type("mode")
+        modes = mp.expect(r"Available modes:")
+        assert all(m in modes for m in ("LOITER", "LAND", "OFFBOARD", "POSCTL"))
+        assert not any("Mode(" in ln for ln in mp.seen)
+        mp.type("long DO_SET_MODE 1 4 3")                        # AUTO.LOITER
+        mp.expect(r"DO_SET_MODE: ACCEPTED")
+        mp.expect(r"Mode LOITER")
+        mp.type("arm throttle")
+        mp.expect(r"COMPONENT_ARM_DISARM: ACCEPTED")
+        mp.expect(r"\bARMED\b")                               # not DISARMED
+        mp.type("takeoff 2")
+        mp.expect(r"NAV_TAKEOFF: ACCEPTED")
+        mp.expect(r"Mode TAKEOFF")
+        mp.expect(r"Mode LOITER", 30)                            # PX4: hold at the take-off altitude
+        mp.type("long DO_SET_MODE 1 4 6")                        # AUTO.LAND
+        mp.expect(r"DO_SET_MODE: ACCEPTED")
+        mp.expect(r"Mode LAND")
+        mp.expect(r"DISARMED", 40)                               # landed, then PX4's auto-disarm
+    finally:
+        mp.close()
