@@ -20,7 +20,7 @@ import pytest
 from pymavlink import mavutil
 
 from landing_contract import geo
-from landing_contract.ports import Ports
+from landing_contract.ports import Ports, free_instance, release_instance
 
 from .stacks import sitl_up
 
@@ -233,17 +233,27 @@ class MavProxy:
                              + "".join(self.seen[-15:]))
 
     def close(self) -> None:
-        if self.p.poll() is None:
-            os.killpg(self.p.pid, signal.SIGTERM)
+        if self.p.poll() is None:             # MAVProxy lingers on SIGTERM; it keeps no state here
+            os.killpg(self.p.pid, signal.SIGKILL)
             self.p.wait(timeout=10)
 
 
-def test_mavproxy_headless_knows_px4_changes_modes_arms_takes_off_and_lands(stack, tmp_path):
+@pytest.fixture
+def fresh_stack():
+    """A stack of its own, the vehicle untouched on the ground (the module's stack has flown
+    two tests and may lie where they left it)."""
+    n = free_instance(47)
+    release_instance(n)
+    with sitl_up(n, "--controller", "baseline"):
+        yield n
+
+
+def test_mavproxy_headless_knows_px4_changes_modes_arms_takes_off_and_lands(fresh_stack, tmp_path):
     """MAVProxy 1.8.75's `mode NAME` fails in the client for every PX4 vehicle (pymavlink's
     px4_map holds (base, main, sub) tuples that `set_mode` packs as one float: "required
     argument is not a float"), so the modes go as MAVProxy's own `long DO_SET_MODE 1 main sub`,
     the COMMAND_LONG that `mode` means to send."""
-    mp = MavProxy(Ports(INSTANCE).gcs, tmp_path)
+    mp = MavProxy(Ports(fresh_stack).gcs, tmp_path)
     try:
         mp.expect(r"Detected vehicle 1:1", 30)
         mp.expect(r"Mode POSCTL")                                # PX4's names, not Mode(196608)
