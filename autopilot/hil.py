@@ -38,20 +38,24 @@ _VEHICLE_IDS = (hil.SYSTEM, hil.COMP_VEHICLE)
 
 
 class Sample(hil.SensorSample):
-    """A `SensorSample` that also carries R = quat_to_matrix(q), computed once at assembly."""
+    """A `SensorSample` that also carries R = quat_to_matrix(q), computed once at assembly
+    (`mag` a tuple of floats, not an array: nothing in the cycle computes with it)."""
 
     __slots__ = ("R",)
 
 
 _NAN3 = (math.nan,) * 3
+_MAG = hil.MAG_FIELDS
 
 
 def _sample(t_us: int, imu: tuple, odo: tuple, switches: int) -> Sample:
     """`hil.SensorAssembler`'s sample (same operations: FRD/NED -> FLU/z-up, v to the world,
-    on floats until the arrays are made). Wire fields that are not all finite never reach the
+    on floats until the arrays are made); imu: HIL_SENSOR's fields after the time (the
+    magnetometer read where fields_updated has its bits), or only the six IMU fields (a
+    recorded replay). IMU and estimate fields that are not all finite never reach the
     arithmetic: the sample is then all NaN, which `sample_ok` refuses (the sum of Python
     floats is finite iff each is: float32 fields cannot overflow it)."""
-    if not math.isfinite(sum(imu) + sum(odo[1:])):
+    if not math.isfinite(sum(imu[:6]) + sum(odo[1:])):
         s = Sample(t_us, *(np.array(_NAN3),) * 3, np.array(_NAN3 + (math.nan,)),
                    *(np.array(_NAN3),) * 2, switches)
         s.R = np.full((3, 3), math.nan)
@@ -61,7 +65,8 @@ def _sample(t_us: int, imu: tuple, odo: tuple, switches: int) -> Sample:
     s = Sample(t_us, np.array((imu[0], -imu[1], -imu[2])), np.array((imu[3], -imu[4], -imu[5])),
                np.array((odo[1], -odo[2], -odo[3])), np.array(q),
                np.array(rotate_rows(R, (odo[8], -odo[9], -odo[10]))),
-               np.array((odo[11], -odo[12], -odo[13])), switches)
+               np.array((odo[11], -odo[12], -odo[13])), switches,
+               (imu[6], -imu[7], -imu[8]) if len(imu) == 14 and imu[13] & _MAG == _MAG else None)
     s.R = np.array(R)
     return s
 
@@ -89,7 +94,7 @@ class SampleDecoder:
             return None
         s = _sample(t, self._imu, self._odo, self._sw)
         if self.tap is not None:
-            self.tap.append((t, self._imu, self._odo[1:], self._sw))
+            self.tap.append((t, self._imu[:6], self._odo[1:], self._sw))
         self._imu = self._odo = self._sw = None
         return s
 
@@ -109,7 +114,7 @@ class SampleDecoder:
                     if self.tap is not None:
                         self.tap.append(RESET)
                     continue
-                s = self._add(msgid, f[0], f[1:7])
+                s = self._add(msgid, f[0], f[1:15])
             elif msgid == _ODOMETRY.id:
                 s = self._add(msgid, f[0], f)
             elif msgid == _SWITCHES.id:
@@ -128,7 +133,9 @@ class SampleDecoder:
             return
         kind = m.get_type()
         if kind == "HIL_SENSOR":
-            s = self._add(_SENSOR.id, m.time_usec, (m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro))
+            s = self._add(_SENSOR.id, m.time_usec, (m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro,
+                                                    m.xmag, m.ymag, m.zmag, m.abs_pressure, m.diff_pressure,
+                                                    m.pressure_alt, m.temperature, m.fields_updated))
         elif kind == "ODOMETRY":
             s = self._add(_ODOMETRY.id, m.time_usec, (m.time_usec, m.x, m.y, m.z, *m.q, m.vx, m.vy, m.vz,
                                                       m.rollspeed, m.pitchspeed, m.yawspeed))
@@ -168,6 +175,20 @@ def sample_ok(s) -> bool:
     q0, q1, q2, q3 = (s.q.tolist() if type(s.q) is np.ndarray else s.q)
     n = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3
     return 0.81 <= n <= 1.21
+
+
+# |m| band of a plausible magnetometer [gauss]: the Earth's surface field is 0.22-0.67 G
+MAG_NORM = (0.15, 0.8)
+
+
+def mag_health(m) -> tuple[bool, bool]:
+    """(present, healthy) of a sample's magnetometer: present when HIL_SENSOR carried it,
+    healthy when finite and of plausible norm. Not flown, so a bad one does not reject the
+    sample (`sample_ok`): it only makes the 3D_MAG health bit false."""
+    if m is None:
+        return False, False
+    n = m[0] * m[0] + m[1] * m[1] + m[2] * m[2]
+    return True, _FINITE(n) and MAG_NORM[0] ** 2 <= n <= MAG_NORM[1] ** 2
 
 
 def commands_ok(commands) -> bool:
