@@ -223,12 +223,17 @@ def stop_instance(instance: int, timeout: float = 3.0) -> tuple[bool, str]:
     returns (stopped anything, a sentence on live stack processes left alone, or '')."""
     f = RUN_DIR / f"stack-{instance}.json"
     note = ""
+    pids = {}
     if f.exists():
         try:
             pids = json.loads(f.read_text())
         except ValueError:
-            pids = {}
-    else:
+            pass
+        pids = {k: p for k, p in pids.items() if isinstance(p, int) and _alive(p)} \
+            if isinstance(pids, dict) else {}
+        if not pids:                     # stale: its stack is gone (its owner was killed)
+            f.unlink(missing_ok=True)
+    if not pids:
         live = {pid: mod for pid, mod in stack_processes(instance).items() if _alive(pid)}
         mine = home()
         pids = {mod: pid for pid, mod in live.items() if home_of(pid) == mine}
