@@ -180,7 +180,7 @@ class Autopilot:
             "side": "autopilot", "sent": self.hil.link.frames_out, "received": self.hil.link.frames_in,
             "resent": self.hil.resent, "period_us_p50": float(np.percentile(per, 50)),
             "period_us_p99": float(np.percentile(per, 99)), "missed_deadlines": self.missed,
-            "not_flown": self.not_flown, "period_hist_us": period_hist, "realtime": self.rt.line() if self.rt else "lockstep",
+            "not_flown": self.not_flown, "period_hist_us": period_hist, "realtime": self.rt.line() if self.rt else "",
             "cycles": int(self.cycles), "controller": self.controller.name,
             "cycle_us_p50": self._cycle_percentile(50), "cycle_us_p99": self._cycle_percentile(99)}
         for phase, h in self.cycle_hist.items():
@@ -192,9 +192,8 @@ class Autopilot:
     # -- scheduling ---------------------------------------------------------------------------
     def run(self) -> None:
         socks = [self.hil.link.sock, self.gcs.link.sock]
-        if not self.lockstep:
-            self.rt = realtime.acquire("autopilot")
-            print(self.rt.line(), file=sys.stderr, flush=True)
+        self.rt = realtime.lockstep("autopilot") if self.lockstep else realtime.acquire("autopilot")
+        print(self.rt.line(), file=sys.stderr, flush=True)
         last_cycle = None
         while True:
             ready = realtime.spin_then_select(socks, 0.05, realtime.LOCKSTEP_SPIN_S if self.lockstep else 0.0)

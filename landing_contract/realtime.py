@@ -8,6 +8,12 @@ the start-up heap. Each is tried; what was not permitted is said in the process'
 the loop runs without it. Only the calling thread (the loop) gets the class and the core: the
 bus's worker threads, started before, keep the ordinary class.
 
+Both clocks also ask the kernel's PM QoS for a CPU wake-up latency of 0 µs (`/dev/cpu_dma_latency`,
+held open for the process's life), so an idle CPU polls instead of halting. On a virtual machine
+a halted vCPU must be woken by the host: a datagram to a sleeping process then cost its sender
+35 µs in sendto and 150 µs to the round trip; polling, 10 µs and 27 µs. The price is CPUs that
+spin while idle, for as long as a stack runs.
+
 `SITL_RT=0` switches all of it off (a shared machine where a user does not want real-time
 priorities); lockstep never asks for it: its loops wait on each other, not on the clock.
 """
@@ -46,6 +52,8 @@ class Grant:
     memory_locked: bool = False
     gc_frozen: bool = False
     refused: tuple[str, ...] = ()
+    wake_latency_zero: bool = False     # /dev/cpu_dma_latency held at 0 µs
+    lockstep: bool = False              # `lockstep`'s grant: no real-time class was asked for
 
     def line(self) -> str:
         got = [f"{self.policy}" + (f" priority {self.priority}" if self.priority else "")]
@@ -53,7 +61,11 @@ class Grant:
         got.append("memory locked" if self.memory_locked else "memory not locked")
         if self.gc_frozen:
             got.append("start-up heap frozen for the GC")
-        s = f"{self.role} real time: " + ", ".join(got)
+        if self.wake_latency_zero:
+            got.append("idle CPUs polling (wake-up latency 0 us)")
+        if self.lockstep:
+            got = got[-1:] if self.wake_latency_zero else ["idle CPUs may halt"]
+        s = f"{self.role} {'lockstep' if self.lockstep else 'real time'}: " + ", ".join(got)
         if self.refused:
             s += " (not permitted: " + "; ".join(self.refused) + ")"
         return s
@@ -69,6 +81,40 @@ def _mlockall() -> str | None:
         if libc.mlockall(flags) == 0:
             return None
     return f"mlockall: {os.strerror(ctypes.get_errno())}"
+
+
+_QOS_FD: int | None = None
+
+
+def _wake_latency_zero() -> str | None:
+    """Hold the PM QoS CPU wake-up latency at 0 µs for this process's life; None or why not."""
+    global _QOS_FD
+    if _QOS_FD is None:
+        try:
+            fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)
+        except OSError as e:
+            return f"cpu_dma_latency: {e.strerror}"
+        try:
+            os.write(fd, (0).to_bytes(4, "little", signed=True))
+        except OSError as e:
+            os.close(fd)
+            return f"cpu_dma_latency: {e.strerror}"
+        _QOS_FD = fd                       # closing it would drop the request
+    return None
+
+
+def lockstep(role: str, enabled: bool | None = None) -> Grant:
+    """Lockstep: only the wake-up latency (the loops wait on each other's datagrams)."""
+    g = Grant(role, lockstep=True)
+    if enabled is None:
+        enabled = os.environ.get("SITL_RT", "1") != "0"
+    if not enabled:
+        g.refused = ("switched off by SITL_RT=0",)
+        return g
+    why = _wake_latency_zero()
+    g.wake_latency_zero = why is None
+    g.refused = () if why is None else (why,)
+    return g
 
 
 def acquire(role: str, enabled: bool | None = None) -> Grant:
@@ -97,6 +143,11 @@ def acquire(role: str, enabled: bool | None = None) -> Grant:
     why = _mlockall()
     if why is None:
         g.memory_locked = True
+    else:
+        refused.append(why)
+    why = _wake_latency_zero()
+    if why is None:
+        g.wake_latency_zero = True
     else:
         refused.append(why)
     gc.collect()

@@ -275,9 +275,8 @@ class Vehicle:
 
     def run(self) -> None:
         last_hb = 0.0
-        if not self.lockstep:
-            self.rt = realtime.acquire("vehicle")
-            print(self.rt.line(), file=sys.stderr, flush=True)
+        self.rt = realtime.lockstep("vehicle") if self.lockstep else realtime.acquire("vehicle")
+        print(self.rt.line(), file=sys.stderr, flush=True)
         pace = realtime.Deadlines(DT)            # real time: absolute 1 ms deadlines
         while True:
             self._serve_requests()
