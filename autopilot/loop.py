@@ -7,6 +7,7 @@ cycle on the newest sample and measures its own period, jitter and missed deadli
 from __future__ import annotations
 
 import math
+import select
 import sys
 import time
 
@@ -196,7 +197,7 @@ class Autopilot:
         print(self.rt.line(), file=sys.stderr, flush=True)
         last_cycle = None
         while True:
-            ready = realtime.spin_then_select(socks, 0.05, realtime.LOCKSTEP_SPIN_S if self.lockstep else 0.0)
+            ready, _, _ = select.select(socks, [], [], 0.05)
             samples = self.hil.poll()          # before the GCS link: a reset precedes new commands
             if self.lockstep:
                 for s in samples:

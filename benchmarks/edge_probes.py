@@ -184,13 +184,8 @@ def p_unsigned_arm(pr: Probe) -> dict:
 
 
 def p_bus_pause_foreign(pr: Probe) -> dict:
-    import zenoh
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", "[]")
-    conf.insert_json5("connect/endpoints", json.dumps(pr.ports.bus_peers()))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(conf)
+    from landing_contract import bus
+    session = bus.open_client(pr.ports)
     reply = None
     try:
         for r in session.get(f"sitl/{pr.n}/control/pause", payload=b"{}", timeout=3.0):
@@ -266,7 +261,7 @@ def killed_land(log_dir: Path, n: int) -> dict:
         if "gcs: flying" in line:
             break
     seen: dict = {}
-    session, _sub = _listen(Ports(n), seen)
+    session, _sub = listen_arrivals(Ports(n), seen)
     time.sleep(6.0)
     t_kill = time.monotonic()
     pids = {}
@@ -301,17 +296,14 @@ def killed_land(log_dir: Path, n: int) -> dict:
                                                                     for r in s.records)}
 
 
-def _listen(ports: Ports, seen: dict):
-    """A zenoh peer of the stack's bus noting when each (key, seq) arrived."""
-    import zenoh
+def listen_arrivals(ports: Ports, seen: dict):
+    """A zenoh peer of the stack's bus noting in `seen` when each (key, seq) first arrived;
+    returns (session, subscriber)."""
+    import threading
 
     from landing_contract import bus
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", "[]")
-    conf.insert_json5("connect/endpoints", json.dumps(ports.bus_peers()))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(conf)
+    session = bus.open_client(ports)
+    lock = threading.Lock()
 
     def on(suffix: str, payload: bytes) -> None:
         if suffix.startswith("control/"):
@@ -319,9 +311,11 @@ def _listen(ports: Ports, seen: dict):
         now = time.monotonic()
         for raw in bus.split(payload):
             try:
-                seen.setdefault((suffix, int(bus.decode(raw).get("seq", 0)) & 0xFFFFFFFF), now)
+                s = bus.decode(raw)
             except ValueError:
-                pass
+                continue
+            with lock:
+                seen.setdefault((suffix, int(s.get("seq", 0)) & 0xFFFFFFFF), now)
     return session, bus.subscribe_all(session, ports.instance, on)
 
 

@@ -115,7 +115,6 @@ def main(argv=None) -> int:
                  d.MAV_MODE_FLAG_SAFETY_ARMED) for k, c in enumerate(cmds)]
     act_grams = [hil.actuator_message(1000 * k, c, True, True).pack(mav) for k, c in enumerate(cmds)]
     seq, sy, co = mav.seq, mav.srcSystem, mav.srcComponent
-    L3 = (hc.HIL_SENSOR, hc.ODOMETRY, hc.SWITCHES)
 
     step_wire = [(s.t_us, *hc.sensor_wire(s), s.switches) for s in ss]
 

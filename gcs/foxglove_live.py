@@ -38,16 +38,7 @@ def port(instance: int) -> int:
 def open_listener(ports: Ports):
     """A zenoh peer that only listens to the stack (it binds no bus port of its own, so a
     `gcs land --connect` recorder can still take the recorder's)."""
-    import zenoh
-
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", "[]")
-    conf.insert_json5("connect/endpoints", json.dumps(
-        [ports.bus_endpoint(p) for p in (ports.bus_vehicle, ports.bus_autopilot)]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    return zenoh.open(conf)
+    return bus.open_client(ports, [ports.bus_endpoint(p) for p in (ports.bus_vehicle, ports.bus_autopilot)])
 
 
 class LiveServer:

@@ -282,9 +282,9 @@ class Recorder:
         self._pending += 1
         if suffix == "vehicle/truth":                # Foxglove's FrameTransform, protobuf
             self._fox_write("vehicle/tf", t, fox.frame_transform(sample))
-        if suffix == "vehicle/truth" and self._world is not None and t >= self._next_scene:
-            self._next_scene = t + fox.SCENE_PERIOD_S
-            self._fox_write("scene", t, fox.contact_scene(sample, self._world, self._airframe))
+            if self._world is not None and t >= self._next_scene:
+                self._next_scene = t + fox.SCENE_PERIOD_S
+                self._fox_write("scene", t, fox.contact_scene(sample, self._world, self._airframe))
         elif suffix == "vehicle/episode":
             self._on_episode(t, sample)
         if suffix.endswith("/eos"):

@@ -6,7 +6,7 @@ assume them unperturbed. Every number is a default that configuration can overri
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 

@@ -172,22 +172,33 @@ def split(payload: bytes) -> list[bytes]:
     return payload.split(b"\n")
 
 
-def open_session(ports: Ports, role: str):
-    """A zenoh peer on loopback: listens on its own port, connects to the other roles' ports."""
+def _peer(listen: list[str], connect: list[str]):
+    """A zenoh peer on loopback with these endpoints and no scouting."""
     import zenoh
 
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    return zenoh.open(conf)
+
+
+def open_client(ports: Ports, connect: list[str] | None = None):
+    """A zenoh peer of a running stack that binds no bus port of its own (a second tool, a
+    test, a live viewer): connects to `connect`, by default every role's port."""
+    return _peer([], ports.bus_peers() if connect is None else connect)
+
+
+def open_session(ports: Ports, role: str):
+    """A zenoh peer on loopback: listens on its own port, connects to the other roles' ports."""
     own = {"vehicle": ports.bus_vehicle, "autopilot": ports.bus_autopilot,
            "recorder": ports.bus_recorder}[role]
     others = [ports.bus_endpoint(p) for p in
               (ports.bus_vehicle, ports.bus_autopilot, ports.bus_recorder) if p != own]
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", json.dumps([ports.bus_endpoint(own)]))
-    conf.insert_json5("connect/endpoints", json.dumps(others))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
     try:
-        return zenoh.open(conf)
+        return _peer([ports.bus_endpoint(own)], others)
     except Exception as e:  # zenoh raises ZError; keep the message short and actionable
         raise RuntimeError(f"cannot open the telemetry bus on {ports.bus_endpoint(own)} ({e}):"
                            f" is another stack using instance {ports.instance}?") from None

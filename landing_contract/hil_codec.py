@@ -29,7 +29,6 @@ import struct
 import numpy as np
 
 from . import hil
-from .linalg import quat_to_rows, unrotate_rows
 from .mavlink import incline_landing as d
 from .mavudp import ONE_MINUTE, signing_now
 
@@ -285,7 +284,7 @@ def sensor_wire(s: hil.SensorSample) -> tuple:
     puts on the wire (the same operations: v in the body frame as `hil.body_velocity`); mag
     None without a magnetometer."""
     a, g, p, q, v, w = (_floats(x) for x in (s.accel, s.gyro, s.p, s.q, s.v, s.w))
-    vb = unrotate_rows(quat_to_rows(*q), v)
+    vb = hil.body_velocity(q, v)
     m = s.mag
     return ((a[0], -a[1], -a[2]), (g[0], -g[1], -g[2]),
             None if m is None else (float(m[0]), -float(m[1]), -float(m[2])), (p[0], -p[1], -p[2]),

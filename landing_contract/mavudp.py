@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import select
 import socket
 import time
 from pathlib import Path
@@ -20,7 +21,6 @@ from typing import Iterable, Iterator
 
 from .mavlink import incline_landing as dialect
 from .ports import HOST, bind_udp
-from .realtime import spin_then_select
 
 Address = tuple[str, int]
 
@@ -179,10 +179,9 @@ class MavUdp:
             pass
         self.frames_out += 1
 
-    def wait(self, timeout: float, spin: float = 0.0) -> bool:
-        """Whether a datagram is waiting, within `timeout` [s]; the first `spin` of it polled
-        (`realtime.spin_then_select`)."""
-        return bool(spin_then_select([self.sock], timeout, spin))
+    def wait(self, timeout: float) -> bool:
+        r, _, _ = select.select([self.sock], [], [], max(timeout, 0.0))
+        return bool(r)
 
     def datagrams(self) -> Iterator[tuple[bytes, Address]]:
         """Every datagram waiting now that passes the edge: not oversized, from the peer."""

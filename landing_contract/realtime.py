@@ -23,7 +23,6 @@ import ctypes
 import ctypes.util
 import gc
 import os
-import select
 import time
 from dataclasses import dataclass
 
@@ -34,11 +33,6 @@ PRIORITY = {"vehicle": 80, "autopilot": 79}
 CORE = {"vehicle": 0, "autopilot": 1}
 #: the last part of a wait is spun, not slept: a sleep wakes 50-100 µs late on a loaded kernel
 SPIN_S = 150e-6
-#: lockstep: a loop waiting for its peer's datagram may poll this long before it sleeps
-#: (`SITL_LOCKSTEP_SPIN_US`, default 0: sleep at once). Waking a sleeping process costs its
-#: sender a wake-up inside sendto and the sleeper its scheduling latency, both large on a
-#: virtual machine; polling pays for that with CPU time other work on the machine may need.
-LOCKSTEP_SPIN_S = float(os.environ.get("SITL_LOCKSTEP_SPIN_US", "0")) * 1e-6
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
 
@@ -56,15 +50,16 @@ class Grant:
     lockstep: bool = False              # `lockstep`'s grant: no real-time class was asked for
 
     def line(self) -> str:
-        got = [f"{self.policy}" + (f" priority {self.priority}" if self.priority else "")]
-        got.append(f"on CPU {self.cpu}" if self.cpu is not None else "on any CPU")
-        got.append("memory locked" if self.memory_locked else "memory not locked")
-        if self.gc_frozen:
-            got.append("start-up heap frozen for the GC")
-        if self.wake_latency_zero:
-            got.append("idle CPUs polling (wake-up latency 0 us)")
-        if self.lockstep:
-            got = got[-1:] if self.wake_latency_zero else ["idle CPUs may halt"]
+        wake = "idle CPUs polling (wake-up latency 0 us)" if self.wake_latency_zero else "idle CPUs may halt"
+        if self.lockstep:                  # only the wake-up latency was asked for
+            got = [wake]
+        else:
+            got = [f"{self.policy}" + (f" priority {self.priority}" if self.priority else ""),
+                   f"on CPU {self.cpu}" if self.cpu is not None else "on any CPU",
+                   "memory locked" if self.memory_locked else "memory not locked"]
+            if self.gc_frozen:
+                got.append("start-up heap frozen for the GC")
+            got.append(wake)
         s = f"{self.role} {'lockstep' if self.lockstep else 'real time'}: " + ", ".join(got)
         if self.refused:
             s += " (not permitted: " + "; ".join(self.refused) + ")"
@@ -186,20 +181,3 @@ class Deadlines:
     def restart(self) -> None:
         self.next = self._clock() + self.period
 
-
-def spin_then_select(socks: list, timeout: float, spin: float = 0.0) -> list:
-    """The sockets of `socks` that are readable within `timeout` [s]: polled (a zero-timeout
-    select, yielding the CPU to any other runnable thread in between) for the first `spin`,
-    then slept on for the rest."""
-    if spin > 0.0:
-        clock, end = time.perf_counter, time.perf_counter() + min(spin, timeout)
-        while True:
-            r, _, _ = select.select(socks, [], [], 0.0)
-            if r:
-                return r
-            if clock() >= end:
-                break
-            os.sched_yield()
-        timeout -= spin
-    r, _, _ = select.select(socks, [], [], max(timeout, 0.0))
-    return r

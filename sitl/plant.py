@@ -419,7 +419,7 @@ class VehicleModel:
         self.omega, self.thrust = res[out["omega"]], res[out["thrust"]]
         world = self.world
         world.apply_wrench(res[out["force"]].tolist(), res[out["torque"]].tolist(),
-                           s.vec[sk.STATE_SLICES["com"]].tolist(), s.R)
+                           s.vec[sk.STATE_SLICES["com"]].tolist(), s.R, self._raw[10:13].tolist())
         if self.lugre is not None:
             self._sync_friction()
         world.step()

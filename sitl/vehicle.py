@@ -233,7 +233,7 @@ class Vehicle:
                 for frame, _d in out.values():
                     self.link.send_again(frame, self.autopilot)
                 sent = time.monotonic()
-            self.link.wait(0.05, realtime.LOCKSTEP_SPIN_S)
+            self.link.wait(0.05)
 
     def _forget_deliveries(self, now_us: int) -> None:
         """Drop delivery times no answer can still refer to (older than a second)."""

@@ -299,14 +299,17 @@ class World:
             m_b += cross3(-self._com_b, force_b)
         self.apply_wrench((R @ f_b).tolist(), (R @ m_b).tolist(), (p + R @ self._com_b).tolist(), R)
 
-    def apply_wrench(self, force: list, torque: list, com: list, R: np.ndarray) -> None:
+    def apply_wrench(self, force: list, torque: list, com: list, R: np.ndarray,
+                     w: list | None = None) -> None:
         """A world force at the CoM (`com`, exactly as read: no moment) and a world torque about
         it: the whole wrench of one step (see plant.rotor_wrench_reference). The torque enters
         as the angular-velocity increment R I⁻¹ Rᵀ τ dt before the solve, as in
-        `apply_rotor_wrench` (why: its docstring): an external torque would creep the feet."""
+        `apply_rotor_wrench` (why: its docstring): an external torque would creep the feet.
+        w: the world angular velocity as last read (`read_state`), or None to read it."""
         c = self.cid
         pb.applyExternalForce(self.body, -1, force, com, pb.WORLD_FRAME, physicsClientId=c)
-        w = pb.getBaseVelocity(self.body, physicsClientId=c)[1]
+        if w is None:
+            w = pb.getBaseVelocity(self.body, physicsClientId=c)[1]
         dw = R @ (self._inv_inertia_b @ (R.T @ np.asarray(torque))) * self.dt
         pb.resetBaseVelocity(self.body, angularVelocity=[w[0] + dw[0], w[1] + dw[1], w[2] + dw[2]],
                              physicsClientId=c)

@@ -51,7 +51,7 @@ from .mrac import X as MRAC_X
 from .mrac import DYNAMIC_GAIN_KEYS, NN_KEYS, Mrac, MracConfig
 from .outer import DEFAULTS as OUTER_DEFAULTS
 from .outer import IN as OUTER_IN
-from .outer import _O_ETAR, _O_U1, OuterLoop, thrust_limits
+from .outer import _O_ETAR, _O_U1, OuterLoop
 from .zmp import DEFAULTS as ZMP_DEFAULTS
 from .zmp import IN as ZMP_IN
 from .zmp import LATCH_KEYS, ZmpAnchoring

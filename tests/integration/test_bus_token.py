@@ -14,14 +14,7 @@ pytestmark = pytest.mark.integration
 
 
 def session(ports: Ports):
-    import zenoh
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", "[]")
-    conf.insert_json5("connect/endpoints", json.dumps(ports.bus_peers()))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    return zenoh.open(conf)
+    return bus.open_client(ports)
 
 
 def ask(s, instance: int, verb: str, token: str | None = None) -> dict | None:

@@ -6,42 +6,15 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
 
+from benchmarks.edge_probes import listen_arrivals
 from gcs.salvage import read
-from landing_contract import bus
 from landing_contract.ports import Ports, free_instance, release_instance
 
 pytestmark = pytest.mark.integration
-
-
-def listener(ports: Ports, seen: dict):
-    """A zenoh peer of the stack's bus that notes when each (key, seq) arrived."""
-    import zenoh
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", "[]")
-    conf.insert_json5("connect/endpoints", json.dumps(ports.bus_peers()))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    session = zenoh.open(conf)
-    lock = threading.Lock()
-
-    def on(suffix: str, payload: bytes) -> None:
-        if suffix.startswith("control/"):
-            return
-        now = time.monotonic()
-        for raw in bus.split(payload):
-            try:
-                s = bus.decode(raw)
-            except ValueError:
-                continue
-            with lock:
-                seen.setdefault((suffix, int(s.get("seq", 0)) & 0xFFFFFFFF), now)
-    return session, bus.subscribe_all(session, ports.instance, on)
 
 
 def test_a_killed_recorders_log_is_salvaged(tmp_path):
@@ -57,7 +30,7 @@ def test_a_killed_recorders_log_is_salvaged(tmp_path):
         for line in p.stdout:
             if "gcs: flying" in line:
                 break
-        session, _sub = listener(ports, seen)
+        session, _sub = listen_arrivals(ports, seen)
         time.sleep(6.0)
         t_kill = time.monotonic()
         os.kill(p.pid, signal.SIGKILL)
