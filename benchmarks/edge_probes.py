@@ -253,7 +253,7 @@ def scenario_probes(log_dir: Path) -> dict:
 
 
 def killed_land(log_dir: Path, n: int) -> dict:
-    """SIGKILL `gcs land` 6 s into its flight: stack processes left 3 s later, salvage."""
+    """SIGKILL `gcs land` 2.5 s into its flight: stack processes left 3 s later, salvage."""
     p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "land", "--instance", str(n), "--controller",
                           "baseline", "--log-dir", str(log_dir)], stdout=subprocess.PIPE,
                          stderr=subprocess.STDOUT, text=True)
@@ -262,7 +262,7 @@ def killed_land(log_dir: Path, n: int) -> dict:
             break
     seen: dict = {}
     session, _sub = listen_arrivals(Ports(n), seen)
-    time.sleep(6.0)
+    time.sleep(2.5)                    # mid-flight at ~3x real time
     t_kill = time.monotonic()
     pids = {}
     try:

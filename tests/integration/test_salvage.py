@@ -31,7 +31,7 @@ def test_a_killed_recorders_log_is_salvaged(tmp_path):
             if "gcs: flying" in line:
                 break
         session, _sub = listen_arrivals(ports, seen)
-        time.sleep(6.0)
+        time.sleep(2.5)                # mid-flight: a lockstep landing flies ~12 s at ~3x real time
         t_kill = time.monotonic()
         os.kill(p.pid, signal.SIGKILL)
         p.wait()
